@@ -1,0 +1,356 @@
+"""All configuration, in one place: typed sections, layered sources, strict checks.
+
+Precedence: defaults < TOML file < ``FOAM_*`` environment < command line.
+
+- TOML: top-level ``vehicle_id`` and one table per section (``[camera]``, ``[planner]``...).
+  An unknown key is an error, so a typo never silently keeps a default.
+- Environment: ``FOAM_<SECTION>_<FIELD>`` (``FOAM_PLANNER_SPEED_M_S=6``), plus
+  ``FOAM_VEHICLE_ID`` and ``FOAM_CONFIG`` (the TOML file).
+- Command line: ``--set section.field=value`` (repeatable) and the per-program flags
+  that map onto fields (``--mode`` is ``zenoh.mode``...).
+
+A bad value fails at start with a :class:`ConfigError` naming the field, the value and
+what is allowed. Extension switches typed ``bool | None`` read ``auto`` (None) as
+"on in foam mode, off in paper mode"; :func:`resolve_switch` applies that rule.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import sys
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from foam_common.keys import DEFAULT_VEHICLE_ID, check_vehicle_id
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+log = logging.getLogger(__name__)
+
+ALGORITHM_MODES = ("paper", "foam")
+
+
+class ConfigError(ValueError):
+    """A configuration value that is not allowed; the text names field, value and rule."""
+
+
+def opt(default: Any, help: str = "", **rules: Any) -> Any:  # noqa: A002 - mirrors argparse
+    return field(default=default, metadata={"help": help, **rules})
+
+
+# ---------------------------------------------------------------- sections
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    mode: str = opt("client", "session role", choices=("router", "peer", "client"))
+    connect: tuple[str, ...] = opt(("tcp/127.0.0.1:7447",), "endpoints to connect to")
+    listen: tuple[str, ...] = opt((), "endpoints to listen on (router/peer)")
+    config_file: str = opt("", "a zenoh JSON5 config file applied before the fields above")
+    multicast_scouting: bool = opt(False, "multicast scouting (off: explicit endpoints only)")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    mode: str = opt("foam", "paper = the paper exactly; foam = with extensions",
+                    choices=ALGORITHM_MODES)
+    sectors: int = opt(9, "number of sectors M across the image", odd=True, lo=1, hi=63)
+    hfov_deg: float = opt(90.0, "horizontal field of view", lo=10.0, hi=170.0)
+    max_corners: int = opt(300, "Shi-Tomasi: corners per detection", lo=1, hi=5000)
+    quality_level: float = opt(0.01, "Shi-Tomasi quality level", lo=1e-4, hi=1.0)
+    min_distance_px: float = opt(8.0, "Shi-Tomasi minimum corner spacing", lo=1.0, hi=200.0)
+    block_size_px: int = opt(5, "Shi-Tomasi block size", lo=3, hi=31)
+    lk_window_px: int = opt(15, "Lucas-Kanade window side", lo=5, hi=63)
+    lk_levels: int = opt(3, "Lucas-Kanade pyramid levels", lo=0, hi=8)
+    flow_frames: int = opt(3, "frames a feature is tracked over ('the past three frames')",
+                           lo=1, hi=10)
+    epsilon: float = opt(1e-6, "eq. 1 epsilon", lo=0.0, hi=1.0)
+    min_features_per_sector: int = opt(3, "fewer features than this: sector unknown",
+                                       lo=0, hi=1000)
+    track_features: bool | None = opt(None, "track and replenish features (auto: foam)")
+    derotate: bool | None = opt(None, "remove yaw-rate flow (auto: foam)")
+    unknown_when_sparse: bool | None = opt(None, "sparse sector = unknown (auto: foam)")
+    horizon_band: bool | None = opt(None, "ignore features far below the horizon (auto: foam)")
+    band_below_deg: float = opt(12.0, "keep features up to this far below the horizon",
+                                lo=0.0, hi=90.0)
+    band_above_deg: float = opt(40.0, "keep features up to this far above the horizon",
+                                lo=0.0, hi=90.0)
+    source: str = opt("zenoh", "zenoh | /dev/videoN | device index | video file | image glob")
+    resolution: str = opt("640x480", "capture resolution WxH for a device")
+    fps: float = opt(30.0, "capture rate for a device", lo=1.0, hi=240.0)
+    publish_image: bool = opt(False, "also publish the raw image (for off-board perception)")
+    publish_image_hz: float = opt(10.0, "rate of the published raw image", lo=0.1, hi=240.0)
+    publish_jpeg: bool = opt(False, "publish the raw image as JPEG")
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    sectors: int = opt(9, "number of sectors M (must match the camera's)", odd=True, lo=1, hi=63)
+    hfov_deg: float = opt(90.0, "field of view kept (the camera's)", lo=10.0, hi=360.0)
+    d_max_m: float = opt(10.0, "eq. 2 effective depth d_max", lo=0.5, hi=100.0)
+    epsilon: float = opt(1e-6, "eq. 2 epsilon", lo=0.0, hi=1.0)
+    range_min_m: float = opt(0.05, "returns shorter than this are no return", lo=0.0, hi=5.0)
+    filter_ground: bool | None = opt(None, "drop returns from the ground when tilted (auto: on)")
+    mount_height_m: float = opt(0.0, "lidar height above the state's position", lo=-2.0, hi=2.0)
+    ground_margin_m: float = opt(0.3, "a return this close above the ground is the ground",
+                                 lo=0.0, hi=5.0)
+    corridor_half_width_m: float = opt(0.5, "half-width of the corridor for free_distance",
+                                       lo=0.0, hi=10.0)
+    source: str = opt("zenoh", "zenoh | serial:/dev/ttyUSB0")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    mode: str = opt("foam", "paper = the paper exactly; foam = with extensions",
+                    choices=ALGORITHM_MODES)
+    w_camera: float = opt(0.5, "eq. 3 camera weight w_C (w_C + w_L = 1)", lo=0.0, hi=1.0)
+    w_lidar: float = opt(0.5, "eq. 3 lidar weight w_L", lo=0.0, hi=1.0)
+    step_deg: float = opt(10.0, "paper: yaw step per sector of offset", lo=0.0, hi=90.0)
+    speed_m_s: float = opt(4.5, "cruise speed (a goal may set its own)", lo=0.0, hi=30.0)
+    altitude_m: float = opt(2.0, "flight altitude (a goal may set its own)", lo=0.2, hi=500.0)
+    acceptance_radius_m: float = opt(1.0, "arrived within this of the goal", lo=0.05, hi=50.0)
+    goal_directed: bool | None = opt(None, "desired sector from the goal (auto: foam)")
+    carrot_m: float = opt(6.0, "look-ahead of the carrot on the start-goal line", lo=0.5,
+                          hi=100.0)
+    hysteresis: bool | None = opt(None, "keep the chosen sector unless clearly beaten")
+    hysteresis_cost: float = opt(0.08, "cost advantage needed to switch sector", lo=0.0, hi=1.0)
+    clearance: bool | None = opt(None, "block sectors whose corridor is too short (auto: foam)")
+    vehicle_radius_m: float = opt(0.3, "collision radius of the vehicle", lo=0.0, hi=5.0)
+    speed_scaling: bool | None = opt(None, "slow down to stop within free space (auto: foam)")
+    max_decel_m_s2: float = opt(4.0, "braking the speed scaling may assume", lo=0.1, hi=30.0)
+    reaction_time_s: float = opt(0.25, "latency + controller lag allowed for when braking",
+                                 lo=0.0, hi=5.0)
+    stop_when_blocked: bool | None = opt(None, "stop and turn when no sector is free")
+    unknown_as_occupied: bool | None = opt(None, "camera 'unknown' sectors count as occupied")
+    escape: bool | None = opt(None, "escape traps by following the free side (auto: foam)")
+    camera_timeout_s: float = opt(0.3, "camera occupancy older than this is stale", lo=0.01,
+                                  hi=60.0)
+    lidar_timeout_s: float = opt(0.4, "lidar occupancy older than this is stale", lo=0.01,
+                                 hi=60.0)
+    state_timeout_s: float = opt(0.3, "vehicle state older than this is stale", lo=0.01, hi=60.0)
+    lidar_only_speed_m_s: float = opt(3.0, "speed cap with the camera lost", lo=0.0, hi=30.0)
+    camera_only_speed_m_s: float = opt(1.5, "speed cap with the lidar lost", lo=0.0, hi=30.0)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    world: str = opt("forest", "pole | forest | forest-dense | bugtrap | town | path to a file")
+    world_seed: int = opt(0, "seed of the world and the sensor noise", lo=0, hi=2**31)
+    physics_hz: int = opt(240, "physics rate (a multiple of control_hz)", lo=60, hi=2000)
+    control_hz: int = opt(30, "control / state rate", lo=1, hi=500)
+    camera_hz: float = opt(30.0, "camera rate", lo=1.0, hi=240.0)
+    lidar_hz: float = opt(10.0, "lidar turn rate", lo=1.0, hi=100.0)
+    camera_resolution: str = opt("320x240", "camera WxH")
+    lidar_beams: int = opt(920, "beams per turn", lo=8, hi=16384)
+    lidar_range_m: float = opt(40.0, "lidar maximum range", lo=1.0, hi=200.0)
+    lidar_noise_m: float = opt(0.01, "Gaussian range noise sigma", lo=0.0, hi=5.0)
+    lidar_dropout: float = opt(0.0, "probability a beam returns nothing", lo=0.0, hi=1.0)
+    pixel_noise: float = opt(2.0, "Gaussian pixel noise sigma (grey levels)", lo=0.0, hi=100.0)
+    textureless: bool = opt(False, "obstacles without texture")
+    lockstep: bool = opt(True, "wait for the services each tick (deterministic)")
+    lockstep_timeout_s: float = opt(2.0, "a service silent this long is skipped", lo=0.01,
+                                    hi=120.0)
+    t_max_s: float = opt(60.0, "episode timeout", lo=1.0, hi=36000.0)
+    speed_m_s: float = opt(4.5, "mission speed", lo=0.1, hi=30.0)
+
+
+SECTIONS: dict[str, type] = {
+    "zenoh": ZenohConfig,
+    "camera": CameraConfig,
+    "lidar": LidarConfig,
+    "planner": PlannerConfig,
+    "sim": SimConfig,
+}
+
+
+@dataclass(frozen=True)
+class FoamConfig:
+    vehicle_id: str = DEFAULT_VEHICLE_ID
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def resolve_switch(value: bool | None, mode: str) -> bool:
+    """An extension switch: explicit True/False wins; ``None`` (auto) is on in foam mode."""
+    return (mode == "foam") if value is None else bool(value)
+
+
+# ---------------------------------------------------------------- parsing
+
+
+def _parse(where: str, tp: Any, raw: Any) -> Any:
+    """A value from TOML (typed) or from a string (env, command line) into ``tp``."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)) and \
+            type(None) in args:
+        if raw is None or (isinstance(raw, str) and raw.strip().lower() in ("auto", "")):
+            return None
+        return _parse(where, next(a for a in args if a is not type(None)), raw)
+    if tp is bool:
+        if isinstance(raw, bool):
+            return raw
+        if isinstance(raw, str) and raw.strip().lower() in ("1", "true", "yes", "on"):
+            return True
+        if isinstance(raw, str) and raw.strip().lower() in ("0", "false", "no", "off"):
+            return False
+        raise ConfigError(f"{where} = {raw!r}: must be true or false")
+    if tp is int:
+        try:
+            if isinstance(raw, bool) or (isinstance(raw, float) and not raw.is_integer()):
+                raise ValueError
+            return int(raw)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where} = {raw!r}: must be an integer") from None
+    if tp is float:
+        try:
+            if isinstance(raw, bool):
+                raise ValueError
+            v = float(raw)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where} = {raw!r}: must be a number") from None
+        if v != v or v in (float("inf"), float("-inf")):
+            raise ConfigError(f"{where} = {raw!r}: must be a finite number")
+        return v
+    if tp is str:
+        if not isinstance(raw, str):
+            raise ConfigError(f"{where} = {raw!r}: must be a string")
+        return raw
+    if origin is tuple:
+        if isinstance(raw, str):
+            items: Sequence[Any] = [s.strip() for s in raw.split(",") if s.strip()]
+        elif isinstance(raw, list | tuple):
+            items = raw
+        else:
+            raise ConfigError(f"{where} = {raw!r}: must be a list (or comma-separated)")
+        return tuple(_parse(f"{where}[{i}]", args[0], v) for i, v in enumerate(items))
+    raise TypeError(f"config: unsupported type {tp!r} for {where}")
+
+
+def _check_rules(where: str, value: Any, meta: Mapping[str, Any]) -> None:
+    if value is None:
+        return
+    if "choices" in meta and value not in meta["choices"]:
+        raise ConfigError(f"{where} = {value!r}: must be one of {', '.join(meta['choices'])}")
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if isinstance(value, int | float) and not isinstance(value, bool) and (
+            (lo is not None and value < lo) or (hi is not None and value > hi)):
+        raise ConfigError(f"{where} = {value!r}: must be in [{lo}, {hi}]")
+    if meta.get("odd") and value % 2 == 0:
+        raise ConfigError(f"{where} = {value!r}: must be odd (a median sector looks ahead)")
+
+
+def _build_section(name: str, cls: type, values: Mapping[str, Any]) -> Any:
+    hints = typing.get_type_hints(cls)
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, raw in values.items():
+        if key not in known:
+            raise ConfigError(f"{name}.{key}: unknown setting (known: {', '.join(known)})")
+        v = _parse(f"{name}.{key}", hints[key], raw)
+        _check_rules(f"{name}.{key}", v, known[key].metadata)
+        kwargs[key] = v
+    return cls(**kwargs)
+
+
+def _cross_checks(cfg: FoamConfig) -> None:
+    if cfg.camera.sectors != cfg.lidar.sectors:
+        raise ConfigError(f"lidar.sectors = {cfg.lidar.sectors}: must equal camera.sectors "
+                          f"({cfg.camera.sectors}); the planner fuses sector by sector")
+    if abs(cfg.planner.w_camera + cfg.planner.w_lidar - 1.0) > 1e-6:
+        raise ConfigError(f"planner.w_camera + planner.w_lidar = "
+                          f"{cfg.planner.w_camera + cfg.planner.w_lidar:g}: must be 1 (eq. 3)")
+    if cfg.sim.physics_hz % cfg.sim.control_hz:
+        raise ConfigError(f"sim.physics_hz = {cfg.sim.physics_hz}: must be a multiple of "
+                          f"sim.control_hz ({cfg.sim.control_hz})")
+    for where, res in (("camera.resolution", cfg.camera.resolution),
+                       ("sim.camera_resolution", cfg.sim.camera_resolution)):
+        parse_resolution(res, where)
+
+
+def parse_resolution(text: str, where: str = "resolution") -> tuple[int, int]:
+    """``"640x480"`` → (640, 480)."""
+    try:
+        w, h = (int(p) for p in text.lower().split("x"))
+        if not (16 <= w <= 8192 and 16 <= h <= 8192):
+            raise ValueError
+    except ValueError:
+        raise ConfigError(f"{where} = {text!r}: must be WIDTHxHEIGHT, e.g. 640x480") from None
+    return w, h
+
+
+def load_config(config_file: str | os.PathLike | None = None,
+                overrides: Sequence[str] = (),
+                env: Mapping[str, str] | None = None) -> FoamConfig:
+    """The effective configuration. ``overrides`` are ``section.field=value`` strings."""
+    env = os.environ if env is None else env
+    layers: dict[str, dict[str, Any]] = {name: {} for name in SECTIONS}
+    top: dict[str, Any] = {}
+
+    path = config_file or env.get("FOAM_CONFIG") or None
+    if path:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path}: not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {path}: not valid TOML ({exc})") from None
+        for key, value in data.items():
+            if key in SECTIONS and isinstance(value, dict):
+                layers[key].update(value)
+            elif key == "vehicle_id":
+                top[key] = value
+            else:
+                raise ConfigError(f"{path}: unknown key {key!r} (known: vehicle_id, "
+                                  f"{', '.join(SECTIONS)})")
+
+    for name, cls in SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            var = f"FOAM_{name}_{f.name}".upper()
+            if var in env:
+                layers[name][f.name] = env[var]
+    if "FOAM_VEHICLE_ID" in env:
+        top["vehicle_id"] = env["FOAM_VEHICLE_ID"]
+
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or (dot and section not in SECTIONS) or (not dot and key != "vehicle_id"):
+            raise ConfigError(f"--set {item!r}: must be section.field=value with section one "
+                              f"of {', '.join(SECTIONS)} (or vehicle_id=...)")
+        if dot:
+            layers[section][name] = value
+        else:
+            top["vehicle_id"] = value
+
+    vid = str(top.get("vehicle_id", DEFAULT_VEHICLE_ID))
+    try:
+        check_vehicle_id(vid)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    cfg = FoamConfig(vehicle_id=vid,
+                     **{name: _build_section(name, cls, layers[name])
+                        for name, cls in SECTIONS.items()})
+    _cross_checks(cfg)
+    return cfg
+
+
+def log_effective(cfg: FoamConfig, program: str, sections: Sequence[str] = ()) -> None:
+    """Log the configuration a program runs with, once, at start."""
+    d = cfg.to_dict()
+    shown = {k: d[k] for k in ("vehicle_id", *sections)} if sections else d
+    log.info("%s effective config: %s", program, json.dumps(shown, sort_keys=True))

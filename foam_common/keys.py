@@ -1,0 +1,91 @@
+"""Every Zenoh key expression of the system, in one place.
+
+Vehicle keys are namespaced by vehicle id (``foam/{vid}/...``) so a fleet can share
+one Zenoh network; the simulator's keys live under ``foam/sim/``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+DEFAULT_VEHICLE_ID = "uav1"
+_VID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def check_vehicle_id(vid: str) -> str:
+    if not _VID.match(vid):
+        raise ValueError(f"vehicle_id = {vid!r}: must be 1-64 characters of A-Z a-z 0-9 _ -")
+    return vid
+
+
+@dataclass(frozen=True)
+class Keys:
+    """The key space of one vehicle."""
+
+    vid: str = DEFAULT_VEHICLE_ID
+
+    def __post_init__(self) -> None:
+        check_vehicle_id(self.vid)
+
+    @property
+    def root(self) -> str:
+        return f"foam/{self.vid}"
+
+    # sensors (drivers or the sim)
+    @property
+    def image(self) -> str:
+        return f"{self.root}/sensor/camera/image"
+
+    @property
+    def scan(self) -> str:
+        return f"{self.root}/sensor/lidar/scan"
+
+    # perception
+    @property
+    def camera_occupancy(self) -> str:
+        return f"{self.root}/perception/camera/occupancy"
+
+    @property
+    def lidar_occupancy(self) -> str:
+        return f"{self.root}/perception/lidar/occupancy"
+
+    # vehicle, planner, mission
+    @property
+    def state(self) -> str:
+        return f"{self.root}/state"
+
+    @property
+    def command(self) -> str:
+        return f"{self.root}/planner/command"
+
+    @property
+    def decision(self) -> str:
+        return f"{self.root}/planner/decision"
+
+    @property
+    def goal(self) -> str:
+        return f"{self.root}/mission/goal"
+
+    # presence and introspection
+    def health(self, service: str) -> str:
+        return f"{self.root}/health/{service}"
+
+    @property
+    def health_all(self) -> str:
+        return f"{self.root}/health/*"
+
+    def status(self, service: str) -> str:
+        return f"{self.root}/status/{service}"
+
+    @property
+    def status_all(self) -> str:
+        return f"{self.root}/status/*"
+
+
+class SimKeys:
+    """The simulator's own keys (clock, episodes)."""
+
+    clock = "foam/sim/clock"
+    episode_control = "foam/sim/episode/control"
+    episode_result = "foam/sim/episode/result"

@@ -1,0 +1,265 @@
+"""Every message that crosses a process boundary, as frozen dataclasses.
+
+Frames: the world is ENU (x east, y north, z up, yaw counter-clockwise from +x,
+radians). The body frame is FLU (x forward, y left, z up). NED exists only inside
+the MAVLink bridge. Sectors are numbered left to right across the image (index 0
+is the leftmost sector in code, "sector 1" in the paper); the median sector looks
+straight ahead.
+
+Every message carries ``stamp_ns`` (time of validity of its data, in the clock the
+producer runs on: wall clock, or sim time in lockstep) and ``seq``. A message derived
+from another carries the stamp of its input, so latency can be measured anywhere.
+
+Messages do not pack themselves: ``foam_common.codec`` owns the wire format. The
+``metadata`` on each field is the codec's validation schema: ``lo``/``hi`` bounds,
+``inf`` when +inf is a legal value, ``choices`` for strings, ``same_len`` to tie a
+vector's length to another field's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+MAX_SECTORS = 63
+MAX_BEAMS = 16384
+MAX_IMAGE_BYTES = 8 * 1024 * 1024
+
+SENSOR_SOURCES = ("camera", "lidar")
+PLANNER_MODES = ("idle", "cruise", "avoid", "stop", "arrived", "failsafe")
+SENSOR_SETS = ("fused", "lidar-only", "camera-only", "none")
+IMAGE_ENCODINGS = ("mono8", "jpeg")
+
+
+def spec(**kw: Any) -> Any:
+    """A dataclass field carrying its validation schema for the codec."""
+    default = kw.pop("default", None)
+    if default is not None:
+        return field(default=default, metadata=kw)
+    return field(metadata=kw)
+
+
+class _Message:
+    """Field-wise equality that also compares numpy arrays by value."""
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        for f in fields(self):  # type: ignore[arg-type]
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+                if not np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True):
+                    return False
+            elif a != b and not (_is_nan(a) and _is_nan(b)):
+                return False
+        return True
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def _is_nan(x: object) -> bool:
+    return isinstance(x, float) and math.isnan(x)
+
+
+@dataclass(frozen=True, eq=False)
+class Image(_Message):
+    """A camera frame. ``mono8``: row-major uint8, ``width_px * height_px`` bytes."""
+
+    stamp_ns: int = spec(lo=0)
+    seq: int = spec(lo=0)
+    width_px: int = spec(lo=1, hi=8192)
+    height_px: int = spec(lo=1, hi=8192)
+    encoding: str = spec(choices=IMAGE_ENCODINGS)
+    data: bytes = spec(max_len=MAX_IMAGE_BYTES)
+    hfov_rad: float = spec(lo=0.05, hi=math.pi)
+
+    def __post_init__(self) -> None:
+        if self.encoding == "mono8" and len(self.data) != self.width_px * self.height_px:
+            raise ValueError(
+                f"Image.data: mono8 needs {self.width_px * self.height_px} bytes, "
+                f"got {len(self.data)}"
+            )
+
+    def to_array(self) -> np.ndarray:
+        """The frame as an (H, W) uint8 array (zero-copy for mono8)."""
+        if self.encoding == "mono8":
+            return np.frombuffer(self.data, np.uint8).reshape(self.height_px, self.width_px)
+        import cv2  # only JPEG needs OpenCV here
+
+        arr = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+        if arr is None:
+            raise ValueError("Image.data: not a decodable JPEG")
+        return arr
+
+
+@dataclass(frozen=True, eq=False)
+class LidarScan(_Message):
+    """A planar scan in the body frame (FLU).
+
+    Beam ``k`` points at ``angle_min_rad + k * angle_increment_rad``, counter-clockwise
+    from the nose seen from above (ROS LaserScan convention). Drivers whose angles run
+    clockwise (RPLIDAR) convert before publishing. A range of 0, NaN or +inf is "no
+    return", never an obstacle at 0 m.
+    """
+
+    stamp_ns: int = spec(lo=0)
+    seq: int = spec(lo=0)
+    angle_min_rad: float = spec(lo=-2 * math.pi, hi=2 * math.pi)
+    angle_increment_rad: float = spec(lo=1e-5, hi=math.pi)
+    range_max_m: float = spec(lo=0.1, hi=1000.0)
+    ranges_m: np.ndarray = spec(dtype="float32", max_len=MAX_BEAMS, nonfinite_ok=True)
+
+
+@dataclass(frozen=True, eq=False)
+class SectorOccupancy(_Message):
+    """Per-sector occupancy from one sensor (paper eq. 1 or eq. 2).
+
+    ``occupancy`` sums to 1 (or is all zero). ``unknown`` marks sectors the sensor could
+    not judge (too few features, no beams). ``feature_count`` is the camera's features
+    per sector (0 for the lidar). ``nearest_range_m`` is the lidar's nearest return per
+    sector (+inf when none; +inf for the camera). ``free_distance_m`` is how far the
+    vehicle can fly along the sector's centre before its clearance corridor meets a
+    return (+inf when clear; the camera leaves it +inf).
+    """
+
+    stamp_ns: int = spec(lo=0)
+    seq: int = spec(lo=0)
+    source: str = spec(choices=SENSOR_SOURCES)
+    hfov_rad: float = spec(lo=0.05, hi=2 * math.pi)
+    occupancy: tuple[float, ...] = spec(lo=0.0, hi=1.0, min_len=1, max_len=MAX_SECTORS)
+    unknown: tuple[bool, ...] = spec(same_len="occupancy")
+    feature_count: tuple[int, ...] = spec(lo=0, same_len="occupancy")
+    nearest_range_m: tuple[float, ...] = spec(lo=0.0, inf=True, same_len="occupancy")
+    free_distance_m: tuple[float, ...] = spec(lo=0.0, inf=True, same_len="occupancy")
+
+    @property
+    def sectors(self) -> int:
+        return len(self.occupancy)
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleState(_Message):
+    """Vehicle pose and motion in ENU; attitude as roll/pitch/yaw of FLU in ENU."""
+
+    stamp_ns: int = spec(lo=0)
+    seq: int = spec(lo=0)
+    position_enu_m: tuple[float, float, float] = spec(lo=-1e6, hi=1e6)
+    velocity_enu_m_s: tuple[float, float, float] = spec(lo=-200.0, hi=200.0)
+    roll_rad: float = spec(lo=-math.pi, hi=math.pi)
+    pitch_rad: float = spec(lo=-math.pi, hi=math.pi)
+    yaw_rad: float = spec(lo=-2 * math.pi, hi=2 * math.pi)
+    yaw_rate_rad_s: float = spec(lo=-50.0, hi=50.0)
+    armed: bool = spec()
+    mode: str = spec(max_len=32)
+
+
+@dataclass(frozen=True, eq=False)
+class VelocityCommand(_Message):
+    """What the planner asks of the autopilot: horizontal speed along ``course_rad``,
+    nose to ``yaw_rad`` (both ENU, CCW from east), hold ``altitude_m``.
+
+    ``source_stamp_ns`` is the oldest sensor stamp the decision used, so a consumer can
+    tell how stale the perception behind it is. ``hold`` asks for zero velocity.
+    """
+
+    stamp_ns: int = spec(lo=0)
+    seq: int = spec(lo=0)
+    source_stamp_ns: int = spec(lo=0)
+    speed_m_s: float = spec(lo=0.0, hi=50.0)
+    course_rad: float = spec(lo=-4 * math.pi, hi=4 * math.pi)
+    yaw_rad: float = spec(lo=-4 * math.pi, hi=4 * math.pi)
+    altitude_m: float = spec(lo=-100.0, hi=1000.0)
+    hold: bool = spec()
+
+
+@dataclass(frozen=True, eq=False)
+class PlannerDecision(_Message):
+    """Why the planner commanded what it did: the fused map, the sectors, the mode."""
+
+    stamp_ns: int = spec(lo=0)
+    seq: int = spec(lo=0)
+    source_stamp_ns: int = spec(lo=0)
+    fused_occupancy: tuple[float, ...] = spec(lo=0.0, hi=2.0, min_len=1, max_len=MAX_SECTORS)
+    blocked: tuple[bool, ...] = spec(same_len="fused_occupancy")
+    chosen_sector: int = spec(lo=-1, hi=MAX_SECTORS)
+    desired_sector: int = spec(lo=-1, hi=MAX_SECTORS)
+    mode: str = spec(choices=PLANNER_MODES)
+    sensors: str = spec(choices=SENSOR_SETS)
+    speed_cap_m_s: float = spec(lo=0.0, hi=50.0)
+    distance_to_goal_m: float = spec(lo=0.0, inf=True)
+    reason: str = spec(max_len=200)
+
+
+@dataclass(frozen=True, eq=False)
+class Goal(_Message):
+    """Fly to ``position_enu_m`` (z is the altitude to hold) at ``speed_m_s``.
+
+    ``start_enu_m`` anchors the start–goal line the planner stays close to; when it
+    is ``None`` the planner takes the vehicle's position when the goal arrives.
+    """
+
+    stamp_ns: int = spec(lo=0)
+    seq: int = spec(lo=0)
+    position_enu_m: tuple[float, float, float] = spec(lo=-1e6, hi=1e6)
+    speed_m_s: float = spec(lo=0.0, hi=50.0)
+    acceptance_radius_m: float = spec(lo=0.05, hi=100.0)
+    start_enu_m: tuple[float, float, float] | None = spec(lo=-1e6, hi=1e6, optional=True)
+
+
+EPISODE_COMMANDS = ("reset", "stop")
+EPISODE_OUTCOMES = ("success", "collision", "timeout", "stopped")
+
+
+@dataclass(frozen=True, eq=False)
+class SimClock(_Message):
+    """The simulator's clock; ``stamp_ns`` is sim time."""
+
+    stamp_ns: int = spec(lo=0)
+    seq: int = spec(lo=0)
+    tick: int = spec(lo=0)
+    real_time_factor: float = spec(lo=0.0, hi=1e6)
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeControl(_Message):
+    """Reset the sim to a world and seed, or stop the running episode."""
+
+    stamp_ns: int = spec(lo=0)
+    seq: int = spec(lo=0)
+    command: str = spec(choices=EPISODE_COMMANDS)
+    world: str = spec(max_len=256)
+    world_seed: int = spec(lo=0, hi=2**31)
+    speed_m_s: float = spec(lo=0.0, hi=50.0)
+    altitude_m: float = spec(lo=0.1, hi=1000.0)
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeResult(_Message):
+    """How an episode ended and how well it flew."""
+
+    stamp_ns: int = spec(lo=0)
+    seq: int = spec(lo=0)
+    world: str = spec(max_len=256)
+    world_seed: int = spec(lo=0, hi=2**31)
+    outcome: str = spec(choices=EPISODE_OUTCOMES)
+    time_s: float = spec(lo=0.0, hi=1e6)
+    path_length_m: float = spec(lo=0.0, hi=1e7)
+    path_ratio: float = spec(lo=0.0, hi=1e6)
+    mean_deviation_m: float = spec(lo=0.0, hi=1e6)
+    max_deviation_m: float = spec(lo=0.0, hi=1e6)
+    min_clearance_m: float = spec(lo=-10.0, hi=1e6, inf=True)
+    collision_position_enu_m: tuple[float, float, float] | None = spec(
+        lo=-1e6, hi=1e6, optional=True)
+    collided_with: str = spec(max_len=64)
+    command_latency_ms_p50: float = spec(lo=0.0, hi=1e9)
+    command_latency_ms_p99: float = spec(lo=0.0, hi=1e9)
+
+
+MESSAGE_TYPES: dict[str, type] = {
+    cls.__name__: cls
+    for cls in (Image, LidarScan, SectorOccupancy, VehicleState, VelocityCommand,
+                PlannerDecision, Goal, SimClock, EpisodeControl, EpisodeResult)
+}

@@ -1,0 +1,138 @@
+"""Process plumbing every program shares: logging, signals, loops, staleness, counters."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+NS_PER_S = 1_000_000_000
+
+
+def setup_logging(level: str = "INFO") -> None:
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
+                        format="%(asctime)s %(levelname).1s %(name)s: %(message)s")
+
+
+def now_ns() -> int:
+    """Wall-clock time for stamps (shared across processes on one machine)."""
+    return time.time_ns()
+
+
+def age_s(stamp_ns: int, now: int) -> float:
+    return (now - stamp_ns) / NS_PER_S
+
+
+def is_stale(stamp_ns: int | None, now: int, max_age_s: float) -> bool:
+    """True when there is no data or it is older than ``max_age_s``."""
+    return stamp_ns is None or age_s(stamp_ns, now) > max_age_s
+
+
+class Shutdown:
+    """SIGTERM/SIGINT set an event that loops poll, so a program stops cleanly."""
+
+    def __init__(self, install: bool = True) -> None:
+        self.event = threading.Event()
+        if install and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        logging.getLogger(__name__).info("signal %s: shutting down", signal.Signals(signum).name)
+        self.event.set()
+
+    def set(self) -> None:
+        self.event.set()
+
+    @property
+    def requested(self) -> bool:
+        return self.event.is_set()
+
+    def wait(self, timeout_s: float) -> bool:
+        return self.event.wait(timeout_s)
+
+
+class RateLoop:
+    """Calls come back at a fixed rate; an overrun skips ahead instead of bursting."""
+
+    def __init__(self, rate_hz: float, shutdown: Shutdown) -> None:
+        self.period_s = 1.0 / rate_hz
+        self.shutdown = shutdown
+        self._next = time.monotonic()
+        self.overruns = 0
+
+    def sleep(self) -> bool:
+        """Wait for the next tick; False once shutdown is requested."""
+        self._next += self.period_s
+        delay = self._next - time.monotonic()
+        if delay < 0:
+            self.overruns += 1
+            self._next = time.monotonic()
+            return not self.shutdown.requested
+        return not self.shutdown.wait(delay)
+
+
+class RateLimitedLog:
+    """Logs a recurring problem at most once per ``interval_s``, with the count since."""
+
+    def __init__(self, logger: logging.Logger, interval_s: float = 5.0) -> None:
+        self.logger, self.interval_s = logger, interval_s
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def warning(self, key: str, msg: str, *args: Any) -> None:
+        now = time.monotonic()
+        with self._lock:
+            last = self._last.get(key)
+            if last is not None and now - last < self.interval_s:
+                self._suppressed[key] = self._suppressed.get(key, 0) + 1
+                return
+            n = self._suppressed.pop(key, 0)
+            self._last[key] = now
+        self.logger.warning(msg + (f" (+{n} similar suppressed)" if n else ""), *args)
+
+
+@dataclass
+class Counters:
+    """Messages in, out, dropped (superseded or late) and rejected (malformed)."""
+
+    received: int = 0
+    published: int = 0
+    dropped: int = 0
+    rejected: int = 0
+    extra: dict[str, int] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def add(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            if hasattr(self, name) and name != "extra":
+                setattr(self, name, getattr(self, name) + n)
+            else:
+                self.extra[name] = self.extra.get(name, 0) + n
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return {"received": self.received, "published": self.published,
+                    "dropped": self.dropped, "rejected": self.rejected, **self.extra}
+
+
+class Transitions:
+    """Logs a mode change once (not every tick) and remembers the current mode."""
+
+    def __init__(self, logger: logging.Logger, initial: str,
+                 on_change: Callable[[str, str, str], None] | None = None) -> None:
+        self.logger, self.mode, self.on_change = logger, initial, on_change
+
+    def set(self, mode: str, reason: str = "") -> bool:
+        if mode == self.mode:
+            return False
+        self.logger.warning("mode %s -> %s%s", self.mode, mode, f": {reason}" if reason else "")
+        old, self.mode = self.mode, mode
+        if self.on_change:
+            self.on_change(old, mode, reason)
+        return True
