@@ -1,0 +1,220 @@
+"""Camera perception: grayscale frame in, per-sector occupancy (paper eq. 1) out.
+
+Paper mode, exactly: detect Shi-Tomasi corners in the current frame ``f_k`` and track
+them with pyramidal Lucas-Kanade back through ``f_{k-1}``, ``f_{k-2}``, ``f_{k-3}``
+("the past three frames"); a feature's flow ``v_j`` is its mean displacement per
+frame over that span, and only features tracked through every step count ("reliable
+optical flow values"). Then, per sector ``s_i`` of the image width,
+
+    P_i^C = sum_{j in s_i} v_j / (epsilon + sum_j v_j)                      (eq. 1)
+
+Extensions (each a switch in :class:`CameraConfig`, all on in foam mode):
+
+- ``track_features``: keep tracks alive frame to frame with one LK call and detect new
+  corners only every few frames or when tracks run short, instead of detecting and
+  tracking three frames back every frame (about 3x less work).
+- ``derotate``: subtract the image motion a yaw rate makes (it says nothing about
+  distance) using the pinhole model, given the vehicle's yaw rate.
+- ``unknown_when_sparse``: a sector with fewer than ``min_features_per_sector``
+  features is *unknown*, not free (a textureless pole gives no corners).
+- ``horizon_band``: drop features more than ``band_below_deg`` below the horizon (the
+  ground near the vehicle, which flows fast whatever lies ahead) or more than
+  ``band_above_deg`` above it; the horizon row follows the vehicle's pitch and roll.
+  At 2 m altitude, 12 deg below the horizon is the ground 9.4 m ahead: about
+  ``d_max``, so the camera judges what the lidar judges.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from foam_common.config import CameraConfig, resolve_switch
+from foam_common.messages import SectorOccupancy
+from foam_common.sectors import sector_of_column
+
+NS_PER_S = 1e9
+REPLENISH_EVERY_FRAMES = 4  # new corners every 4th frame keeps tracks dense at 30 Hz
+REPLENISH_BELOW_FRACTION = 0.5  # ... or at once when fewer than half the wanted tracks live
+LK_MAX_ERROR = 30.0  # LK residual above this: a lost feature
+
+
+@dataclass(frozen=True)
+class FeatureFlow:
+    """What the core saw in one frame, for plots and tests."""
+
+    points_px: np.ndarray  # (N, 2) current positions (u right, v down)
+    flow_px: np.ndarray  # (N,) per-frame flow magnitude used in eq. 1
+    sector: np.ndarray  # (N,) sector index of each feature
+
+
+class CameraCore:
+    """Stateful over frames; time is passed in with every frame."""
+
+    def __init__(self, cfg: CameraConfig) -> None:
+        self.cfg = cfg
+        self.m = cfg.sectors
+        self.track = resolve_switch(cfg.track_features, cfg.mode)
+        self.derotate = resolve_switch(cfg.derotate, cfg.mode)
+        self.unknown_sparse = resolve_switch(cfg.unknown_when_sparse, cfg.mode)
+        self.band = resolve_switch(cfg.horizon_band, cfg.mode)
+        win = (cfg.lk_window_px, cfg.lk_window_px)
+        self._lk_params = dict(winSize=win, maxLevel=cfg.lk_levels,
+                        criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+        self._seq = 0
+        self.reset()
+
+    def reset(self) -> None:
+        self._frames: deque[tuple[np.ndarray, int]] = deque(maxlen=self.cfg.flow_frames + 1)
+        self._tracks = np.empty((0, self.cfg.flow_frames + 1, 2), np.float32)  # newest last
+        self._age = np.empty(0, np.int32)
+        self._frame_index = 0
+        self.last_features: FeatureFlow | None = None
+
+    # ------------------------------------------------------------ helpers
+
+    def _detect(self, frame: np.ndarray, mask: np.ndarray | None, n: int) -> np.ndarray:
+        pts = cv2.goodFeaturesToTrack(frame, maxCorners=n, qualityLevel=self.cfg.quality_level,
+                                      minDistance=self.cfg.min_distance_px, mask=mask,
+                                      blockSize=self.cfg.block_size_px)
+        return np.empty((0, 2), np.float32) if pts is None else pts.reshape(-1, 2)
+
+    def _lk(self, a: np.ndarray, b: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Track ``pts`` from image ``a`` into ``b``; returns new points and an ok mask."""
+        if len(pts) == 0:
+            return pts, np.zeros(0, bool)
+        p0 = np.ascontiguousarray(pts, np.float32).reshape(-1, 1, 2)
+        nxt, st, err = cv2.calcOpticalFlowPyrLK(a, b, p0, None, **self._lk_params)
+        ok = (st.reshape(-1) == 1) & (err.reshape(-1) < LK_MAX_ERROR)
+        h, w = a.shape
+        nxt = nxt.reshape(-1, 2)
+        ok &= (nxt[:, 0] >= 0) & (nxt[:, 0] < w) & (nxt[:, 1] >= 0) & (nxt[:, 1] < h)
+        return nxt, ok
+
+    @staticmethod
+    def focal_px(width_px: int, hfov_rad: float) -> float:
+        return (width_px / 2) / math.tan(hfov_rad / 2)
+
+    def rotation_flow_px(self, pts: np.ndarray, shape: tuple[int, int], hfov_rad: float,
+                         yaw_rate_rad_s: float, dt_s: float) -> np.ndarray:
+        """Image motion (du, dv) per frame that a yaw rate alone makes at each point.
+
+        A camera yawing left (positive, counter-clockwise from above) sees the scene
+        move right: du = f * w * dt * (1 + x^2), dv = f * w * dt * x * y, with x, y the
+        normalised image coordinates.
+        """
+        h, w = shape
+        f = self.focal_px(w, hfov_rad)
+        x = (pts[:, 0] - (w - 1) / 2) / f
+        y = (pts[:, 1] - (h - 1) / 2) / f
+        a = f * yaw_rate_rad_s * dt_s
+        return np.stack([a * (1 + x * x), a * x * y], axis=1)
+
+    def in_band(self, pts: np.ndarray, shape: tuple[int, int], hfov_rad: float,
+                roll_rad: float, pitch_rad: float) -> np.ndarray:
+        """Features near the horizon (pitch positive = nose down, FLU)."""
+        h, w = shape
+        f = self.focal_px(w, hfov_rad)
+        cx, cy = (w - 1) / 2, (h - 1) / 2
+        v_horizon = cy - f * math.tan(pitch_rad) - (pts[:, 0] - cx) * math.tan(roll_rad)
+        below = np.arctan2(pts[:, 1] - v_horizon, f)  # positive below the horizon
+        return (below <= math.radians(self.cfg.band_below_deg)) & \
+               (-below <= math.radians(self.cfg.band_above_deg))
+
+    # ------------------------------------------------------------ flow per mode
+
+    def _flow_paper(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """Detect in f_k, track back through the stored frames; (points, mean step, steps)."""
+        pts = self._detect(frame, None, self.cfg.max_corners)
+        steps = len(self._frames)
+        if steps == 0 or len(pts) == 0:
+            return pts, np.zeros((len(pts), 2), np.float32), 0
+        ok = np.ones(len(pts), bool)
+        cur_img, cur = frame, pts
+        for prev_img, _ in reversed(self._frames):
+            nxt, good = self._lk(cur_img, prev_img, cur)
+            ok &= good
+            cur_img, cur = prev_img, nxt
+        disp = (pts - cur) / steps  # mean forward displacement per frame
+        return pts[ok], disp[ok], steps
+
+    def _flow_tracked(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        cfg = self.cfg
+        n_hist = cfg.flow_frames + 1
+        if self._frames and len(self._tracks):
+            prev_img = self._frames[-1][0]
+            nxt, ok = self._lk(prev_img, frame, self._tracks[:, -1])
+            self._tracks = np.concatenate([self._tracks[:, 1:], nxt[:, None]], axis=1)[ok]
+            self._age = np.minimum(self._age[ok] + 1, n_hist - 1)
+        want = cfg.max_corners
+        if (self._frame_index % REPLENISH_EVERY_FRAMES == 0
+                or len(self._tracks) < REPLENISH_BELOW_FRACTION * want):
+            mask = None
+            if len(self._tracks):
+                mask = np.full(frame.shape, 255, np.uint8)
+                for u, v in self._tracks[:, -1].astype(np.int32):
+                    cv2.circle(mask, (int(u), int(v)), int(cfg.min_distance_px), 0, -1)
+            new = self._detect(frame, mask, max(0, want - len(self._tracks)))
+            if len(new):
+                hist = np.repeat(new[:, None, :], n_hist, axis=1)
+                self._tracks = np.concatenate([self._tracks, hist.astype(np.float32)])
+                self._age = np.concatenate([self._age, np.zeros(len(new), np.int32)])
+        live = self._age > 0
+        pts = self._tracks[live, -1]
+        age = self._age[live]
+        first = self._tracks[live, n_hist - 1 - age]  # position `age` frames ago
+        disp = (pts - first) / age[:, None]
+        steps = int(age.max()) if len(age) else 0
+        return pts, disp, steps
+
+    # ------------------------------------------------------------ entry point
+
+    def process(self, frame: np.ndarray, stamp_ns: int, *, hfov_rad: float | None = None,
+                yaw_rate_rad_s: float = 0.0, roll_rad: float = 0.0,
+                pitch_rad: float = 0.0) -> SectorOccupancy:
+        """Eq. 1 for one frame. ``frame`` is (H, W) uint8 grayscale."""
+        if frame.ndim != 2 or frame.dtype != np.uint8:
+            raise ValueError(f"frame: expected (H, W) uint8 grayscale, got {frame.shape} "
+                             f"{frame.dtype}")
+        hfov = math.radians(self.cfg.hfov_deg) if hfov_rad is None else hfov_rad
+        if self._frames and self._frames[-1][0].shape != frame.shape:
+            self.reset()  # a resolution change invalidates every track
+        dt_s = (stamp_ns - self._frames[-1][1]) / NS_PER_S if self._frames else 0.0
+
+        pts, disp, _ = self._flow_tracked(frame) if self.track else self._flow_paper(frame)
+        self._frames.append((frame, stamp_ns))
+        self._frame_index += 1
+
+        if self.derotate and len(pts) and dt_s > 0:
+            disp = disp - self.rotation_flow_px(pts, frame.shape, hfov, yaw_rate_rad_s, dt_s)
+        keep = np.ones(len(pts), bool)
+        if self.band and len(pts):
+            keep = self.in_band(pts, frame.shape, hfov, roll_rad, pitch_rad)
+        pts, disp = pts[keep], disp[keep]
+        flow = np.hypot(disp[:, 0], disp[:, 1]) if len(pts) else np.zeros(0)
+        sector = sector_of_column(pts[:, 0], frame.shape[1], self.m) if len(pts) else \
+            np.zeros(0, np.int64)
+        self.last_features = FeatureFlow(pts, flow, sector)
+        return self._occupancy(stamp_ns, hfov, flow, sector)
+
+    def _occupancy(self, stamp_ns: int, hfov: float, flow: np.ndarray,
+                   sector: np.ndarray) -> SectorOccupancy:
+        m = self.m
+        per_sector = np.bincount(sector, weights=flow, minlength=m)[:m]
+        counts = np.bincount(sector, minlength=m)[:m]
+        occ = per_sector / (self.cfg.epsilon + flow.sum())
+        occ = np.clip(occ, 0.0, 1.0)
+        if self.unknown_sparse:
+            unknown = tuple(bool(c < self.cfg.min_features_per_sector) for c in counts)
+        else:
+            unknown = (False,) * m
+        self._seq += 1
+        inf = (math.inf,) * m
+        return SectorOccupancy(stamp_ns=stamp_ns, seq=self._seq, source="camera", hfov_rad=hfov,
+                               occupancy=tuple(float(x) for x in occ), unknown=unknown,
+                               feature_count=tuple(int(c) for c in counts),
+                               nearest_range_m=inf, free_distance_m=inf)

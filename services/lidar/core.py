@@ -1,0 +1,118 @@
+"""Lidar perception: a planar scan in, per-sector occupancy (paper eq. 2) out.
+
+Paper mode: keep the beams inside the camera's field of view, cap ranges at ``d_max``
+and, per sector ``s_i``,
+
+    P_i^L = sum_{j in s_i} (d_max - d_j) / (epsilon + sum_j (d_max - d_j))       (eq. 2)
+
+so a sector with nothing nearer than ``d_max`` scores 0. A range of 0, NaN, +inf,
+below ``range_min_m`` or above the scan's ``range_max_m`` is *no return*: it adds
+nothing (it is never an obstacle at 0 m).
+
+How scan angles map to sectors is said once, in ``foam_common.sectors``: scan angles
+are body-frame bearings, counter-clockwise from the nose (left positive), and sector 0
+is the leftmost. The RPLIDAR's clockwise angles are converted by its driver.
+
+Beyond eq. 2 the core also reports, per sector, the nearest return and the
+``free_distance_m`` along the sector's centre line: how far a disc of radius
+``corridor_half_width_m`` can travel before it touches any return of the whole 360 deg
+scan. The planner's clearance margin and speed scaling use it.
+
+Ground filter (``filter_ground``): the lidar is body-mounted, so when the vehicle
+pitches or rolls its beams slope and can hit the ground. Given roll, pitch and height
+above ground, a return whose point lies within ``ground_margin_m`` of the ground is
+dropped.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from foam_common.config import LidarConfig, resolve_switch
+from foam_common.messages import LidarScan, SectorOccupancy
+from foam_common.sectors import centre_bearings_rad, sector_of_bearing, wrap_angle
+
+
+class LidarCore:
+    def __init__(self, cfg: LidarConfig) -> None:
+        self.cfg = cfg
+        self.m = cfg.sectors
+        self.hfov = math.radians(cfg.hfov_deg)
+        # the ground filter needs no mode of its own: it only ever removes ground hits
+        self.filter_ground = resolve_switch(cfg.filter_ground, "foam")
+        self._geometry_key: tuple | None = None
+        self._seq = 0
+        centres = centre_bearings_rad(self.m, self.hfov)
+        self._dir = np.stack([np.cos(centres), np.sin(centres)], axis=1)  # (M, 2)
+
+    def _geometry(self, scan: LidarScan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-beam cos, sin and sector index, cached while the scan layout is unchanged."""
+        key = (scan.angle_min_rad, scan.angle_increment_rad, scan.ranges_m.size)
+        if key != self._geometry_key:
+            ang = scan.angle_min_rad + scan.angle_increment_rad * np.arange(scan.ranges_m.size)
+            ang = wrap_angle(ang)  # type: ignore[arg-type]
+            self._cos, self._sin = np.cos(ang), np.sin(ang)
+            self._sector = sector_of_bearing(ang, self.m, self.hfov)
+            self._geometry_key = key
+        return self._cos, self._sin, self._sector
+
+    def valid_returns(self, scan: LidarScan, roll_rad: float, pitch_rad: float,
+                      height_m: float | None) -> np.ndarray:
+        """True where a beam hit something that is not the ground."""
+        r = scan.ranges_m
+        with np.errstate(invalid="ignore"):
+            valid = np.isfinite(r) & (r >= max(self.cfg.range_min_m, 1e-6)) & \
+                (r <= scan.range_max_m)
+        if self.filter_ground and height_m is not None:
+            cos_a, sin_a, _ = self._geometry(scan)
+            # height of each beam's direction in the gravity-aligned frame (per metre)
+            z_per_m = -math.sin(pitch_rad) * cos_a + \
+                math.cos(pitch_rad) * math.sin(roll_rad) * sin_a
+            above_ground = height_m + self.cfg.mount_height_m + np.where(valid, r, 0) * z_per_m
+            valid &= above_ground > self.cfg.ground_margin_m
+        return valid
+
+    def process(self, scan: LidarScan, *, roll_rad: float = 0.0, pitch_rad: float = 0.0,
+                height_m: float | None = None) -> SectorOccupancy:
+        cfg, m = self.cfg, self.m
+        cos_a, sin_a, sector = self._geometry(scan)
+        r = scan.ranges_m.astype(np.float64)
+        valid = self.valid_returns(scan, roll_rad, pitch_rad, height_m)
+        in_fov = sector >= 0
+
+        # eq. 2 over the field of view
+        use = valid & in_fov
+        weight = np.where(use, cfg.d_max_m - np.minimum(np.where(use, r, cfg.d_max_m),
+                                                        cfg.d_max_m), 0.0)
+        per_sector = np.bincount(sector[in_fov], weights=weight[in_fov], minlength=m)[:m]
+        occ = np.clip(per_sector / (cfg.epsilon + weight.sum()), 0.0, 1.0)
+
+        # nearest return per sector (raw, uncapped)
+        nearest = np.full(m, np.inf)
+        if use.any():
+            np.minimum.at(nearest, sector[use], r[use])
+        beams = np.bincount(sector[in_fov], minlength=m)[:m]
+
+        free = self._free_distance(r[valid] * cos_a[valid], r[valid] * sin_a[valid])
+        self._seq += 1
+        return SectorOccupancy(
+            stamp_ns=scan.stamp_ns, seq=self._seq, source="lidar", hfov_rad=self.hfov,
+            occupancy=tuple(float(x) for x in occ),
+            unknown=tuple(bool(b == 0) for b in beams),
+            feature_count=(0,) * m,
+            nearest_range_m=tuple(float(x) for x in nearest),
+            free_distance_m=tuple(float(x) for x in free))
+
+    def _free_distance(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """Distance a disc of the corridor's half-width travels along each sector centre."""
+        hw = self.cfg.corridor_half_width_m
+        if px.size == 0:
+            return np.full(self.m, np.inf)
+        along = self._dir[:, :1] * px + self._dir[:, 1:] * py  # (M, N)
+        lateral = np.abs(self._dir[:, :1] * py - self._dir[:, 1:] * px)
+        hits = (lateral < hw) & (along > -hw)
+        contact = along - np.sqrt(np.maximum(hw * hw - lateral * lateral, 0.0))
+        contact = np.where(hits, contact, np.inf)
+        return np.maximum(contact.min(axis=1), 0.0)

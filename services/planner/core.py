@@ -1,0 +1,359 @@
+"""Fusion and local planning: two occupancies + state + goal in, a command out.
+
+Paper mode (``planner.mode = "paper"``), as read in docs/algorithm.md:
+
+- eq. 3: ``P_i = w_C P_i^C + w_L P_i^L`` with ``w_C + w_L = 1``;
+- minYawCost: among the sectors of minimum ``P``, the one nearest the median sector
+  (a tie between equally near sectors goes to the left one, the first the loop meets);
+- yaw: a chosen sector ``s`` right of the median turns right by 10 deg per sector of
+  offset, left of it turns left (ENU yaw grows to the left, so
+  ``yaw = yaw_now - 10 deg * (s - median)``); the median sector steers to the goal;
+- constant speed and altitude; the velocity points along the commanded yaw.
+
+Foam mode adds, each a switch (``auto`` = on in foam mode):
+
+- ``goal_directed``: the desired sector holds a carrot on the start-goal line (not
+  simply the median), so the vehicle returns to the line after each avoidance;
+- ``clearance``: a sector whose corridor (the vehicle's radius plus a margin, from the
+  lidar's ``free_distance_m`` over the full 360 deg scan) is shorter than the
+  stopping distance is blocked, whatever eq. 3 says;
+- ``speed_scaling``: fly no faster than lets the vehicle stop within the free
+  distance of the chosen sector, given a reaction time and a braking deceleration;
+- ``hysteresis``: keep the current sector unless another is better by a margin;
+- ``unknown_as_occupied``: a camera sector the camera could not judge takes the
+  lidar's value alone (weights renormalised per sector), and blocks when the lidar
+  is lost too;
+- ``stop_when_blocked``: nothing free means stop and turn towards the freer side;
+- ``escape``: when progress to the goal stalls, follow the freer side (a bug-like
+  detour) until the vehicle is clearly closer to the goal than where it got stuck.
+
+Watchdogs, in every mode because they are safety, not algorithm: a stale camera
+flies lidar-only with a lower speed cap, a stale lidar camera-only with a lower cap
+still; a stale state or both sensors stale command one stop, then nothing, so that
+the bridge's and the autopilot's failsafes take over.
+
+Time is passed in: ``now_ns`` is in the clock of the stamps (sim time in lockstep).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from foam_common.config import PlannerConfig, resolve_switch
+from foam_common.messages import (
+    Goal,
+    PlannerDecision,
+    SectorOccupancy,
+    VehicleState,
+    VelocityCommand,
+)
+from foam_common.runtime import is_stale
+from foam_common.sectors import centre_bearings_rad, median_index, sector_of_bearing, wrap_angle
+
+EQUAL_OCCUPANCY = 1e-9  # minYawCost's "P = P_min", with room for float rounding
+K_GOAL = 0.6  # cost of the full field of view of deviation from the desired bearing
+K_SPEED = 1.0  # cost of a sector that allows no speed at all
+BRAKE_BUFFER_M = 0.5  # kept free beyond the computed stopping point
+BLOCKED_FREE_M = 1.2  # a corridor shorter than this is blocked at any speed
+STOP_TURN_RAD = math.radians(45.0)  # turn-in-place step when nothing is free
+STALL_WINDOW_S = 4.0  # escape: no progress for this long means stuck
+STALL_PROGRESS_M = 1.0
+ESCAPE_MAX_S = 20.0
+ESCAPE_EXIT_GAIN_M = 1.0
+TURN_SLOWDOWN_MIN = 0.5  # speed factor at a 90 deg heading change
+
+
+@dataclass(frozen=True)
+class PlanOutput:
+    command: VelocityCommand | None
+    decision: PlannerDecision
+
+
+def min_yaw_cost(p: np.ndarray) -> int:
+    """The paper's minYawCost: the minimum-occupancy sector nearest the median."""
+    med = median_index(len(p))
+    candidates = np.flatnonzero(p <= p.min() + EQUAL_OCCUPANCY)
+    return int(min(candidates, key=lambda h: (abs(h - med), h)))
+
+
+def paper_yaw_rad(yaw_now_rad: float, chosen: int, m: int, step_rad: float) -> float:
+    """Yaw after the paper's step: right of the median turns right (ENU: negative)."""
+    return yaw_now_rad - step_rad * (chosen - median_index(m))
+
+
+def stopping_speed_m_s(free_m: np.ndarray, decel_m_s2: float, reaction_s: float) -> np.ndarray:
+    """Highest speed from which the vehicle stops within ``free_m - buffer``.
+
+    Solves ``v * t_r + v^2 / (2 a) = d`` for v.
+    """
+    d = np.maximum(np.asarray(free_m, dtype=np.float64) - BRAKE_BUFFER_M, 0.0)
+    with np.errstate(invalid="ignore"):
+        v = decel_m_s2 * (-reaction_s + np.sqrt(reaction_s**2 + 2 * d / decel_m_s2))
+    return np.where(np.isinf(d), np.inf, v)
+
+
+def carrot_enu(pos: np.ndarray, start: np.ndarray, goal: np.ndarray, lookahead_m: float
+               ) -> np.ndarray:
+    """A point ``lookahead_m`` ahead of the vehicle's projection on the start-goal line."""
+    line = goal - start
+    length = float(np.hypot(*line))
+    if length < 1e-6:
+        return goal
+    u = line / length
+    s = float(np.clip(np.dot(pos - start, u), 0.0, length))
+    if np.hypot(*(goal - pos)) <= lookahead_m:
+        return goal
+    return start + u * min(length, s + lookahead_m)
+
+
+def fuse(camera: SectorOccupancy | None, lidar: SectorOccupancy | None, w_camera: float,
+         w_lidar: float, unknown_as_occupied: bool) -> tuple[np.ndarray, np.ndarray, str]:
+    """Eq. 3, renormalising weights over the sensors present; (P, camera-blind, sensors).
+
+    With ``unknown_as_occupied`` a camera-unknown sector takes the lidar's value alone,
+    and is reported blind (blocking) when there is no lidar.
+    """
+    have_c = camera is not None and w_camera > 0
+    have_l = lidar is not None and w_lidar > 0
+    m = (camera or lidar).sectors  # type: ignore[union-attr]
+    if not (have_c or have_l):
+        return np.zeros(m), np.ones(m, bool), "none"
+    wc = np.full(m, w_camera if have_c else 0.0)
+    wl = np.full(m, w_lidar if have_l else 0.0)
+    blind = np.zeros(m, bool)
+    if have_c and unknown_as_occupied:
+        unknown = np.asarray(camera.unknown, bool)  # type: ignore[union-attr]
+        wc[unknown] = 0.0
+        blind = unknown & (wl == 0)
+    total = wc + wl
+    total[total == 0] = 1.0
+    pc = np.asarray(camera.occupancy) if have_c else np.zeros(m)  # type: ignore[union-attr]
+    pl = np.asarray(lidar.occupancy) if have_l else np.zeros(m)  # type: ignore[union-attr]
+    p = (wc * pc + wl * pl) / total
+    sensors = "fused" if have_c and have_l else ("camera-only" if have_c else "lidar-only")
+    return p, blind, sensors
+
+
+class PlannerCore:
+    def __init__(self, cfg: PlannerConfig, sectors: int, hfov_rad: float) -> None:
+        self.cfg = cfg
+        self.m = sectors
+        self.hfov = hfov_rad
+        mode = cfg.mode
+        self.paper = mode == "paper"
+        self.goal_directed = resolve_switch(cfg.goal_directed, mode)
+        self.hysteresis = resolve_switch(cfg.hysteresis, mode)
+        self.clearance = resolve_switch(cfg.clearance, mode)
+        self.speed_scaling = resolve_switch(cfg.speed_scaling, mode)
+        self.stop_when_blocked = resolve_switch(cfg.stop_when_blocked, mode)
+        self.unknown_as_occupied = resolve_switch(cfg.unknown_as_occupied, mode)
+        self.escape = resolve_switch(cfg.escape, mode)
+        self.bearings = centre_bearings_rad(sectors, hfov_rad)
+        self.goal: Goal | None = None
+        self._start = np.zeros(2)
+        self._seq = 0
+        self._prev_sector: int | None = None
+        self._failsafe_sent = False
+        self._progress: list[tuple[int, float]] = []
+        self._escape_side = 0  # +1 left, -1 right, 0 off
+        self._escape_since_ns = 0
+        self._escape_entry_dist = math.inf
+
+    # ------------------------------------------------------------ mission
+
+    def set_goal(self, goal: Goal, state: VehicleState | None) -> None:
+        self.goal = goal
+        if goal.start_enu_m is not None:
+            self._start = np.array(goal.start_enu_m[:2])
+        elif state is not None:
+            self._start = np.array(state.position_enu_m[:2])
+        else:
+            self._start = np.array(goal.position_enu_m[:2])
+        self._prev_sector = None
+        self._progress.clear()
+        self._escape_side = 0
+        self._failsafe_sent = False
+
+    def clear_goal(self) -> None:
+        self.goal = None
+
+    # ------------------------------------------------------------ one decision
+
+    def step(self, now_ns: int, state: VehicleState | None, camera: SectorOccupancy | None,
+             lidar: SectorOccupancy | None) -> PlanOutput:
+        cfg = self.cfg
+        self._seq += 1
+        if self.goal is None:
+            return self._output(now_ns, None, "idle", "none", "no goal", now_ns)
+        if state is None or is_stale(state.stamp_ns, now_ns, cfg.state_timeout_s):
+            return self._failsafe(now_ns, "vehicle state stale")
+        camera = self._usable(camera, now_ns, cfg.camera_timeout_s, cfg.w_camera)
+        lidar = self._usable(lidar, now_ns, cfg.lidar_timeout_s, cfg.w_lidar)
+        if camera is None and lidar is None:
+            return self._failsafe(now_ns, "camera and lidar stale")
+        self._failsafe_sent = False
+        source_ns = min(x.stamp_ns for x in (camera, lidar, state) if x is not None)
+
+        goal = self.goal
+        pos = np.array(state.position_enu_m[:2])
+        goal_xy = np.array(goal.position_enu_m[:2])
+        dist = float(np.hypot(*(goal_xy - pos)))
+        altitude = goal.position_enu_m[2]
+        cruise = goal.speed_m_s if goal.speed_m_s > 0 else cfg.speed_m_s
+        yaw = state.yaw_rad
+        if dist <= goal.acceptance_radius_m:
+            cmd = self._command(now_ns, source_ns, 0.0, yaw, yaw, altitude, hold=True)
+            return self._output(now_ns, cmd, "arrived", "fused", "within acceptance radius",
+                                source_ns, dist=dist)
+
+        p, blind, sensors = fuse(camera, lidar, cfg.w_camera, cfg.w_lidar,
+                                 self.unknown_as_occupied and not self.paper)
+        cap = cruise
+        if sensors == "lidar-only" and cfg.w_camera > 0:
+            cap = min(cap, cfg.lidar_only_speed_m_s)
+        elif sensors == "camera-only" and cfg.w_lidar > 0:
+            cap = min(cap, cfg.camera_only_speed_m_s)
+        goal_bearing = wrap_angle(math.atan2(*(goal_xy - pos)[::-1]) - yaw)
+
+        if self.paper:
+            chosen = min_yaw_cost(p)
+            med = median_index(self.m)
+            yaw_cmd = yaw + goal_bearing if chosen == med else \
+                paper_yaw_rad(yaw, chosen, self.m, math.radians(cfg.step_deg))
+            mode = "cruise" if chosen == med else "avoid"
+            cmd = self._command(now_ns, source_ns, cap, yaw_cmd, yaw_cmd, altitude)
+            return self._output(now_ns, cmd, mode, sensors, "paper minYawCost", source_ns,
+                                p=p, chosen=chosen, desired=med, cap=cap, dist=dist)
+        return self._plan_foam(now_ns, source_ns, state, p, blind, sensors, lidar, cap,
+                               cruise, altitude, pos, goal_xy, goal_bearing, dist)
+
+    def _plan_foam(self, now_ns: int, source_ns: int, state: VehicleState, p: np.ndarray,
+                   blind: np.ndarray, sensors: str, lidar: SectorOccupancy | None, cap: float,
+                   cruise: float, altitude: float, pos: np.ndarray, goal_xy: np.ndarray,
+                   goal_bearing: float, dist: float) -> PlanOutput:
+        cfg, m, yaw = self.cfg, self.m, state.yaw_rad
+        half = self.hfov / 2
+        if self.goal_directed:
+            carrot = carrot_enu(pos, self._start, goal_xy, cfg.carrot_m)
+            desired_bearing = wrap_angle(math.atan2(*(carrot - pos)[::-1]) - yaw)
+        else:
+            desired_bearing = 0.0
+        desired_bearing = self._escape_bearing(now_ns, dist, desired_bearing, lidar, goal_bearing)
+        desired = int(sector_of_bearing(np.clip(desired_bearing, -half, half), m, self.hfov))
+        # heading per sector: the exact desired bearing inside its own sector
+        heading = self.bearings.copy()
+        heading[desired] = float(np.clip(desired_bearing, -half, half))
+
+        free = np.asarray(lidar.free_distance_m) if lidar is not None else np.full(m, np.inf)
+        v_allowed = stopping_speed_m_s(free, cfg.max_decel_m_s2, cfg.reaction_time_s)
+        blocked = blind.copy()
+        if self.clearance and lidar is not None:
+            blocked |= (free < BLOCKED_FREE_M) | (v_allowed < 0.2 * min(cap, cruise))
+        v_sector = np.minimum(v_allowed, cap) if self.speed_scaling else np.full(m, cap)
+        cost = p + K_GOAL * np.abs(heading - desired_bearing) / self.hfov
+        if self.speed_scaling:
+            cost += K_SPEED * (1.0 - np.minimum(v_sector, cap) / max(cap, 1e-6))
+        if self.hysteresis and self._prev_sector is not None and not blocked[self._prev_sector]:
+            cost[self._prev_sector] -= cfg.hysteresis_cost
+
+        if blocked.all():
+            if self.stop_when_blocked:
+                self._prev_sector = None
+                left = float(np.mean(np.minimum(free[: m // 2], 20.0)))
+                right = float(np.mean(np.minimum(free[m // 2 + 1:], 20.0)))
+                turn = STOP_TURN_RAD if left >= right else -STOP_TURN_RAD
+                cmd = self._command(now_ns, source_ns, 0.0, yaw + turn, yaw + turn, altitude)
+                return self._output(now_ns, cmd, "stop", sensors, "no free sector", source_ns,
+                                    p=p, blocked=blocked, chosen=-1, desired=desired, cap=0.0,
+                                    dist=dist)
+            blocked = np.zeros(m, bool)
+        cost[blocked] = np.inf
+        chosen = int(np.argmin(cost))
+        self._prev_sector = chosen
+        bearing = float(heading[chosen])
+        speed = float(v_sector[chosen])
+        if self.speed_scaling:
+            turn_factor = max(TURN_SLOWDOWN_MIN, math.cos(min(abs(bearing), math.pi / 2)))
+            speed *= turn_factor
+        speed = float(min(speed, cap))
+        yaw_cmd = yaw + bearing
+        mode = "cruise" if chosen == desired and not self._escape_side else "avoid"
+        reason = "escape" if self._escape_side else ("on course" if mode == "cruise"
+                                                     else "avoiding")
+        cmd = self._command(now_ns, source_ns, speed, yaw_cmd, yaw_cmd, altitude)
+        return self._output(now_ns, cmd, mode, sensors, reason, source_ns, p=p, blocked=blocked,
+                            chosen=chosen, desired=desired, cap=speed, dist=dist)
+
+    def _escape_bearing(self, now_ns: int, dist: float, desired: float,
+                        lidar: SectorOccupancy | None, goal_bearing: float) -> float:
+        """Bug-like escape: stuck for a while means follow the freer side for a while."""
+        if not self.escape:
+            return desired
+        self._progress.append((now_ns, dist))
+        horizon = now_ns - int(STALL_WINDOW_S * 1e9)
+        while self._progress and self._progress[0][0] < horizon:
+            self._progress.pop(0)
+        if self._escape_side:
+            elapsed = (now_ns - self._escape_since_ns) / 1e9
+            if dist < self._escape_entry_dist - ESCAPE_EXIT_GAIN_M and abs(goal_bearing) < 0.5 \
+                    or elapsed > ESCAPE_MAX_S:
+                self._escape_side = 0
+                self._progress.clear()
+            else:
+                return goal_bearing + self._escape_side * math.pi / 2
+        span_s = (self._progress[-1][0] - self._progress[0][0]) / 1e9 if self._progress else 0
+        if span_s >= STALL_WINDOW_S * 0.95:
+            best_before = self._progress[0][1]
+            if best_before - min(d for _, d in self._progress) < STALL_PROGRESS_M:
+                free = np.asarray(lidar.free_distance_m) if lidar is not None else None
+                side = 1
+                if free is not None:
+                    m = len(free)
+                    side = 1 if np.mean(np.minimum(free[: m // 2], 20)) >= \
+                        np.mean(np.minimum(free[m // 2 + 1:], 20)) else -1
+                self._escape_side = side
+                self._escape_since_ns = now_ns
+                self._escape_entry_dist = dist
+                return goal_bearing + side * math.pi / 2
+        return desired
+
+    # ------------------------------------------------------------ helpers
+
+    def _usable(self, occ: SectorOccupancy | None, now_ns: int, timeout_s: float,
+                weight: float) -> SectorOccupancy | None:
+        if occ is None or weight <= 0 or occ.sectors != self.m:
+            return None
+        return None if is_stale(occ.stamp_ns, now_ns, timeout_s) else occ
+
+    def _failsafe(self, now_ns: int, reason: str) -> PlanOutput:
+        cmd = None
+        if not self._failsafe_sent:  # one stop command, then silence
+            self._failsafe_sent = True
+            alt = self.goal.position_enu_m[2] if self.goal else self.cfg.altitude_m
+            cmd = self._command(now_ns, now_ns, 0.0, 0.0, 0.0, alt, hold=True)
+        return self._output(now_ns, cmd, "failsafe", "none", reason, now_ns)
+
+    def _command(self, now_ns: int, source_ns: int, speed: float, course: float, yaw: float,
+                 altitude: float, hold: bool = False) -> VelocityCommand:
+        return VelocityCommand(stamp_ns=now_ns, seq=self._seq, source_stamp_ns=source_ns,
+                               speed_m_s=float(max(speed, 0.0)), course_rad=wrap_angle(course),
+                               yaw_rad=wrap_angle(yaw), altitude_m=float(altitude), hold=hold)
+
+    def _output(self, now_ns: int, cmd: VelocityCommand | None, mode: str, sensors: str,
+                reason: str, source_ns: int, *, p: np.ndarray | None = None,
+                blocked: np.ndarray | None = None, chosen: int = -1, desired: int = -1,
+                cap: float = 0.0, dist: float = math.inf) -> PlanOutput:
+        m = self.m
+        p = np.zeros(m) if p is None else p
+        blocked = np.zeros(m, bool) if blocked is None else blocked
+        decision = PlannerDecision(
+            stamp_ns=now_ns, seq=self._seq, source_stamp_ns=source_ns,
+            fused_occupancy=tuple(float(x) for x in np.clip(p, 0.0, 2.0)),
+            blocked=tuple(bool(b) for b in blocked), chosen_sector=chosen,
+            desired_sector=desired, mode=mode, sensors=sensors,
+            speed_cap_m_s=float(min(max(cap, 0.0), 50.0)), distance_to_goal_m=dist,
+            reason=reason[:200])
+        return PlanOutput(cmd, decision)
