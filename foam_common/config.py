@@ -37,6 +37,7 @@ else:  # pragma: no cover
 log = logging.getLogger(__name__)
 
 ALGORITHM_MODES = ("paper", "foam")
+PLANNER_MODES = ("paper", "foam", "straight")
 
 
 class ConfigError(ValueError):
@@ -110,8 +111,8 @@ class LidarConfig:
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    mode: str = opt("foam", "paper = the paper exactly; foam = with extensions",
-                    choices=ALGORITHM_MODES)
+    mode: str = opt("foam", "paper = the paper exactly; foam = with extensions; straight = "
+                    "no avoidance (the floor of any comparison)", choices=PLANNER_MODES)
     w_camera: float = opt(0.5, "eq. 3 camera weight w_C (w_C + w_L = 1)", lo=0.0, hi=1.0)
     w_lidar: float = opt(0.5, "eq. 3 lidar weight w_L", lo=0.0, hi=1.0)
     step_deg: float = opt(10.0, "paper: yaw step per sector of offset", lo=0.0, hi=90.0)
@@ -183,6 +184,30 @@ class FoamConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+# Planner variants compared side by side by `foam evaluate`: name -> overrides.
+PLANNER_SWITCHES = ("goal_directed", "hysteresis", "clearance", "speed_scaling",
+                    "stop_when_blocked", "unknown_as_occupied", "escape")
+PLANNER_PRESETS: dict[str, tuple[str, ...]] = {
+    "paper": ("planner.mode=paper", "camera.mode=paper"),
+    "foam": ("planner.mode=foam", "camera.mode=foam"),
+    "lidar-only": ("planner.mode=foam", "camera.mode=foam", "planner.w_camera=0",
+                   "planner.w_lidar=1"),
+    "camera-only": ("planner.mode=foam", "camera.mode=foam", "planner.w_camera=1",
+                    "planner.w_lidar=0"),
+    "paper-lidar-only": ("planner.mode=paper", "camera.mode=paper", "planner.w_camera=0",
+                         "planner.w_lidar=1"),
+    "straight": ("planner.mode=straight",),
+    **{f"foam-no-{s.replace('_', '-')}": ("planner.mode=foam", "camera.mode=foam",
+                                         f"planner.{s}=false") for s in PLANNER_SWITCHES},
+}
+
+
+def planner_preset(name: str) -> tuple[str, ...]:
+    if name not in PLANNER_PRESETS:
+        raise ConfigError(f"planner {name!r}: must be one of {', '.join(PLANNER_PRESETS)}")
+    return PLANNER_PRESETS[name]
 
 
 def resolve_switch(value: bool | None, mode: str) -> bool:

@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 
 from foam_common.config import CameraConfig, resolve_switch
-from foam_common.messages import SectorOccupancy
+from foam_common.messages import Image, SectorOccupancy, VehicleState
 from foam_common.sectors import sector_of_column
 
 NS_PER_S = 1e9
@@ -218,3 +218,13 @@ class CameraCore:
                                occupancy=tuple(float(x) for x in occ), unknown=unknown,
                                feature_count=tuple(int(c) for c in counts),
                                nearest_range_m=inf, free_distance_m=inf)
+
+
+def perceive_image(core: CameraCore, image: Image, state: VehicleState | None
+                   ) -> SectorOccupancy:
+    """The camera node's work on one Image, given the newest state (or none)."""
+    kw = {}
+    if state is not None:
+        kw = dict(yaw_rate_rad_s=state.yaw_rate_rad_s, roll_rad=state.roll_rad,
+                  pitch_rad=state.pitch_rad)
+    return core.process(image.to_array(), image.stamp_ns, hfov_rad=image.hfov_rad, **kw)

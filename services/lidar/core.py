@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from foam_common.config import LidarConfig, resolve_switch
-from foam_common.messages import LidarScan, SectorOccupancy
+from foam_common.messages import LidarScan, SectorOccupancy, VehicleState
 from foam_common.sectors import centre_bearings_rad, sector_of_bearing, wrap_angle
 
 
@@ -116,3 +116,12 @@ class LidarCore:
         contact = along - np.sqrt(np.maximum(hw * hw - lateral * lateral, 0.0))
         contact = np.where(hits, contact, np.inf)
         return np.maximum(contact.min(axis=1), 0.0)
+
+
+def perceive_scan(core: LidarCore, scan: LidarScan, state: VehicleState | None
+                  ) -> SectorOccupancy:
+    """The lidar node's work on one scan, given the newest state (or none)."""
+    if state is None:
+        return core.process(scan)
+    return core.process(scan, roll_rad=state.roll_rad, pitch_rad=state.pitch_rad,
+                        height_m=state.position_enu_m[2])

@@ -218,6 +218,11 @@ class PlannerCore:
             cap = min(cap, cfg.camera_only_speed_m_s)
         goal_bearing = wrap_angle(math.atan2(*(goal_xy - pos)[::-1]) - yaw)
 
+        if self.cfg.mode == "straight":
+            cmd = self._command(now_ns, source_ns, cruise, yaw + goal_bearing,
+                                yaw + goal_bearing, altitude)
+            return self._output(now_ns, cmd, "cruise", sensors, "straight to the goal",
+                                source_ns, p=p, cap=cruise, dist=dist)
         if self.paper:
             chosen = min_yaw_cost(p)
             med = median_index(self.m)

@@ -1,0 +1,229 @@
+"""One episode: a world, the vehicle, its sensors, the clock and the metrics.
+
+The tick protocol, the same whether the cores run in this process or as services:
+
+1. :meth:`Episode.sensors` renders the camera frame and casts the lidar turn *due* at
+   this tick (stamped with the tick's sim time); perception sees the state of the
+   previous tick, as a real driver would.
+2. :meth:`Episode.state` is the vehicle state at this tick; the planner answers it.
+3. :meth:`Episode.apply` takes the command, :meth:`Episode.advance` runs the physics
+   steps of one control period and checks collision, arrival and timeout.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from foam_common.config import SimConfig, parse_resolution
+from foam_common.messages import EpisodeResult, Goal, Image, LidarScan, VehicleState, \
+    VelocityCommand
+from sim.physics import Camera, Lidar, Quadcopter, Scene, Setpoint, VehicleParams
+from sim.worlds import World
+
+log = logging.getLogger(__name__)
+NS_PER_S = 1_000_000_000
+ACCEPTANCE_RADIUS_M = 1.0
+
+
+@dataclass
+class Sample:
+    t_s: float
+    x_m: float
+    y_m: float
+    z_m: float
+    speed_m_s: float
+    yaw_rad: float
+
+
+@dataclass
+class Trace:
+    """What happened, for metrics and pictures."""
+
+    samples: list[Sample] = field(default_factory=list)
+    latencies_ms: list[float] = field(default_factory=list)
+    min_clearance_m: float = math.inf
+
+
+class Episode:
+    def __init__(self, world: World, cfg: SimConfig, speed_m_s: float | None = None,
+                 params: VehicleParams | None = None, use_egl: bool = True) -> None:
+        if cfg.physics_hz % cfg.control_hz:
+            raise ValueError(f"sim.physics_hz = {cfg.physics_hz} must be a multiple of "
+                             f"sim.control_hz = {cfg.control_hz}")
+        self.world, self.cfg = world, cfg
+        self.params = params or VehicleParams()
+        self.speed_m_s = cfg.speed_m_s if speed_m_s is None else speed_m_s
+        self.scene = Scene(world, textureless=cfg.textureless, use_egl=use_egl)
+        self.substeps = cfg.physics_hz // cfg.control_hz
+        pb_dt = 1.0 / cfg.physics_hz
+        import pybullet as pb  # the scene owns the client; only the time step is set here
+
+        pb.setTimeStep(pb_dt, physicsClientId=self.scene.cid)
+        sx, sy = world.start_xy_m
+        self.quad = Quadcopter(self.scene, self.params, sx, sy, world.altitude_m,
+                               world.start_yaw_rad, pb_dt)
+        self.quad.setpoint = Setpoint(0.0, 0.0, world.start_yaw_rad, world.altitude_m)
+        rng = np.random.default_rng(world.seed)
+        w, h = parse_resolution(cfg.camera_resolution, "sim.camera_resolution")
+        self.hfov = math.radians(90.0)
+        self.camera = Camera(self.scene, w, h, self.hfov, cfg.pixel_noise, True,
+                             np.random.default_rng(rng.integers(2**31)))
+        self.lidar = Lidar(self.scene, cfg.lidar_beams, cfg.lidar_range_m, cfg.lidar_noise_m,
+                           cfg.lidar_dropout, np.random.default_rng(rng.integers(2**31)),
+                           self.params.radius_m + 0.02)
+        self.tick = 0
+        self.time_ns = 0
+        self.control_ns = NS_PER_S // cfg.control_hz
+        self._next_camera_ns = 0
+        self._next_lidar_ns = 0
+        self._seq = 0
+        self.trace = Trace()
+        self.outcome: str | None = None
+        self.collided_with = ""
+        self.collision_position: tuple[float, float, float] | None = None
+        self.last_command: VelocityCommand | None = None
+        self._record()
+
+    # ------------------------------------------------------------ the tick protocol
+
+    def sensors(self) -> tuple[Image | None, LidarScan | None]:
+        """The camera frame and lidar turn due at this tick (None when not due)."""
+        image = scan = None
+        self._seq += 1
+        if self.time_ns >= self._next_camera_ns:
+            self._next_camera_ns += int(NS_PER_S / self.cfg.camera_hz)
+            frame = self.camera.render(self.quad)
+            image = Image(stamp_ns=self.time_ns, seq=self._seq, width_px=frame.shape[1],
+                          height_px=frame.shape[0], encoding="mono8", data=frame.tobytes(),
+                          hfov_rad=self.hfov)
+        if self.time_ns >= self._next_lidar_ns:
+            self._next_lidar_ns += int(NS_PER_S / self.cfg.lidar_hz)
+            ranges = self.lidar.scan(self.quad)
+            scan = LidarScan(stamp_ns=self.time_ns, seq=self._seq,
+                             angle_min_rad=self.lidar.angle_min,
+                             angle_increment_rad=self.lidar.increment,
+                             range_max_m=self.lidar.range_m, ranges_m=ranges)
+        return image, scan
+
+    def state(self) -> VehicleState:
+        q = self.quad
+        return VehicleState(
+            stamp_ns=self.time_ns, seq=self.tick, position_enu_m=tuple(float(v) for v in q.pos),
+            velocity_enu_m_s=tuple(float(v) for v in q.vel), roll_rad=float(q.roll),
+            pitch_rad=float(q.pitch), yaw_rad=float(q.yaw),
+            yaw_rate_rad_s=float(np.clip(q.yaw_rate_rad_s, -50, 50)), armed=True,
+            mode="OFFBOARD")
+
+    def goal(self, seq: int = 0) -> Goal:
+        gx, gy = self.world.goal_xy_m
+        sx, sy = self.world.start_xy_m
+        alt = self.world.altitude_m
+        return Goal(stamp_ns=self.time_ns, seq=seq, position_enu_m=(gx, gy, alt),
+                    speed_m_s=self.speed_m_s, acceptance_radius_m=ACCEPTANCE_RADIUS_M,
+                    start_enu_m=(sx, sy, alt))
+
+    def apply(self, command: VelocityCommand | None, latency_ms: float | None = None) -> None:
+        """Use ``command`` from now on (None: keep the last one, as an autopilot would)."""
+        if command is not None:
+            self.last_command = command
+            if command.hold:
+                self.quad.setpoint = Setpoint(0.0, 0.0, self.quad.setpoint.yaw_rad,
+                                              command.altitude_m)
+            else:
+                v = command.speed_m_s
+                self.quad.setpoint = Setpoint(v * math.cos(command.course_rad),
+                                              v * math.sin(command.course_rad),
+                                              command.yaw_rad, command.altitude_m)
+        if latency_ms is not None:
+            self.trace.latencies_ms.append(latency_ms)
+
+    def advance(self) -> str | None:
+        """One control period of physics; the outcome once the episode is over."""
+        if self.outcome:
+            return self.outcome
+        for _ in range(self.substeps):
+            self.quad.step()
+            touching = self.quad.contacts()
+            if touching:
+                self._end_collision(touching[0])
+                break
+        self.tick += 1
+        self.time_ns = self.tick * self.control_ns
+        self._record()
+        if self.outcome:
+            return self.outcome
+        if math.dist(self.quad.pos[:2], self.world.goal_xy_m) <= ACCEPTANCE_RADIUS_M:
+            self.outcome = "success"
+        elif self.time_ns / NS_PER_S >= self.cfg.t_max_s:
+            self.outcome = "timeout"
+        return self.outcome
+
+    def stop(self) -> None:
+        self.outcome = self.outcome or "stopped"
+
+    # ------------------------------------------------------------ metrics
+
+    def _end_collision(self, body: int) -> None:
+        self.outcome = "collision"
+        self.collided_with = "ground" if body == self.scene.ground_id else \
+            self.scene.obstacle_ids.get(body, f"body {body}")
+        self.collision_position = tuple(float(v) for v in self.quad.pos)  # type: ignore
+
+    def _record(self) -> None:
+        q = self.quad
+        self.trace.samples.append(Sample(self.time_ns / NS_PER_S, float(q.pos[0]),
+                                         float(q.pos[1]), float(q.pos[2]),
+                                         float(np.hypot(*q.vel[:2])), float(q.yaw)))
+        c = self.world.clearance_m(float(q.pos[0]), float(q.pos[1])) - self.params.radius_m
+        self.trace.min_clearance_m = min(self.trace.min_clearance_m, c)
+
+    def result(self) -> EpisodeResult:
+        xy = np.array([[s.x_m, s.y_m] for s in self.trace.samples])
+        path = float(np.sum(np.hypot(*np.diff(xy, axis=0).T))) if len(xy) > 1 else 0.0
+        dev = deviation_from_line(xy, np.array(self.world.start_xy_m),
+                                  np.array(self.world.goal_xy_m))
+        lat = np.array(self.trace.latencies_ms) if self.trace.latencies_ms else np.zeros(1)
+        return EpisodeResult(
+            stamp_ns=self.time_ns, seq=self.tick, world=self.world.name,
+            world_seed=self.world.seed, outcome=self.outcome or "stopped",
+            time_s=self.time_ns / NS_PER_S, path_length_m=path,
+            path_ratio=path_ratio(path, self.world.course_length_m),
+            mean_deviation_m=float(dev.mean()) if len(dev) else 0.0,
+            max_deviation_m=float(dev.max()) if len(dev) else 0.0,
+            min_clearance_m=float(max(self.trace.min_clearance_m, -10.0)),
+            collision_position_enu_m=self.collision_position,
+            collided_with=self.collided_with,
+            command_latency_ms_p50=float(np.percentile(lat, 50)),
+            command_latency_ms_p99=float(np.percentile(lat, 99)))
+
+    def close(self) -> None:
+        self.scene.close()
+
+
+def deviation_from_line(xy: np.ndarray, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Perpendicular distance of each point from the start-goal line."""
+    d = goal - start
+    n = float(np.hypot(*d))
+    if n < 1e-9 or len(xy) == 0:
+        return np.hypot(*(xy - start).T) if len(xy) else np.zeros(0)
+    return np.abs(d[0] * (xy[:, 1] - start[1]) - d[1] * (xy[:, 0] - start[0])) / n
+
+
+def path_ratio(path_length_m: float, straight_m: float) -> float:
+    return path_length_m / straight_m if straight_m > 1e-9 else 0.0
+
+
+class WallClock:
+    """Measures real-time factor over an episode."""
+
+    def __init__(self) -> None:
+        self.start = time.perf_counter()
+
+    def rtf(self, sim_s: float) -> float:
+        wall = time.perf_counter() - self.start
+        return sim_s / wall if wall > 0 else 0.0

@@ -1,0 +1,50 @@
+"""The cores wired in one process with the sim: no Zenoh, for fast batch evaluation.
+
+It runs the very node functions the services run (``perceive_image``,
+``perceive_scan``, ``PlannerCore.step``) in the tick order the sim's lockstep
+imposes on the services, so in lockstep both give the same trajectory.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from foam_common.config import FoamConfig
+from foam_common.messages import EpisodeResult, SectorOccupancy
+from services.camera.core import CameraCore, perceive_image
+from services.lidar.core import LidarCore, perceive_scan
+from services.planner.core import PlannerCore
+from sim.episode import Episode
+
+
+class Pipeline:
+    """Camera, lidar and planner cores, fed tick by tick."""
+
+    def __init__(self, cfg: FoamConfig) -> None:
+        self.camera = CameraCore(cfg.camera)
+        self.lidar = LidarCore(cfg.lidar)
+        self.planner = PlannerCore(cfg.planner, cfg.camera.sectors,
+                                   math.radians(cfg.camera.hfov_deg))
+        self.camera_occ: SectorOccupancy | None = None
+        self.lidar_occ: SectorOccupancy | None = None
+        self.decisions: list = []
+
+    def run(self, episode: Episode, keep_decisions: bool = False) -> EpisodeResult:
+        prev_state = episode.state()
+        self.planner.set_goal(episode.goal(), prev_state)
+        while True:
+            t0 = time.perf_counter()
+            image, scan = episode.sensors()
+            if image is not None:
+                self.camera_occ = perceive_image(self.camera, image, prev_state)
+            if scan is not None:
+                self.lidar_occ = perceive_scan(self.lidar, scan, prev_state)
+            state = episode.state()
+            out = self.planner.step(state.stamp_ns, state, self.camera_occ, self.lidar_occ)
+            if keep_decisions:
+                self.decisions.append(out.decision)
+            episode.apply(out.command, (time.perf_counter() - t0) * 1e3)
+            prev_state = state
+            if episode.advance():
+                return episode.result()

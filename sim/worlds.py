@@ -1,0 +1,222 @@
+"""The worlds: obstacles, start, goal and altitude, deterministic from a seed.
+
+Pure geometry (numpy only): pybullet builds bodies from it, and the episode metrics
+(clearance to the nearest obstacle) are computed from it exactly.
+
+Built-in worlds:
+
+- ``pole``: the paper's outdoor test, one pole in an open field between start and goal.
+- ``forest``: the reference forest for comparisons with published work: trees on a
+  5 m grid jittered by +-2.5 m (about one per 25 m^2), trunk radius 0.15-0.4 m, a 40 m
+  course; ``forest-dense`` is a 3 m grid jittered by +-1.5 m (about one per 9 m^2).
+- ``bugtrap``: a U-shaped wall open away from the goal, with the start inside it.
+- ``town``: box buildings along streets, the goal across town.
+- a file: TOML or JSON (see ``sim/worlds/example.toml``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+CLEAR_ZONE_M = 3.0  # no tree within this of the start or the goal
+TRUNK_HEIGHT_M = 8.0
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    x_m: float
+    y_m: float
+    radius_m: float
+    height_m: float = TRUNK_HEIGHT_M
+    texture: str = "bark"
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned-then-yawed box standing on the ground."""
+
+    x_m: float
+    y_m: float
+    size_x_m: float
+    size_y_m: float
+    height_m: float
+    yaw_rad: float = 0.0
+    texture: str = "brick"
+
+
+@dataclass(frozen=True)
+class World:
+    name: str
+    seed: int
+    start_xy_m: tuple[float, float]
+    start_yaw_rad: float
+    goal_xy_m: tuple[float, float]
+    altitude_m: float = 2.0
+    cylinders: tuple[Cylinder, ...] = ()
+    boxes: tuple[Box, ...] = ()
+    bounds_m: tuple[float, float, float, float] = (-10.0, -10.0, 50.0, 10.0)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def clearance_m(self, x: float, y: float) -> float:
+        """Distance from (x, y) to the nearest obstacle surface (negative inside)."""
+        best = math.inf
+        if self.cylinders:
+            c = self._cyl_array
+            d = np.hypot(c[:, 0] - x, c[:, 1] - y) - c[:, 2]
+            best = float(d.min())
+        for b in self.boxes:
+            best = min(best, _box_distance(b, x, y))
+        return best
+
+    @property
+    def _cyl_array(self) -> np.ndarray:
+        arr = self.extra.get("_cyl")
+        if arr is None:
+            arr = np.array([[c.x_m, c.y_m, c.radius_m] for c in self.cylinders])
+            self.extra["_cyl"] = arr
+        return arr
+
+    @property
+    def course_length_m(self) -> float:
+        return float(math.dist(self.start_xy_m, self.goal_xy_m))
+
+
+def _box_distance(b: Box, x: float, y: float) -> float:
+    c, s = math.cos(-b.yaw_rad), math.sin(-b.yaw_rad)
+    lx = c * (x - b.x_m) - s * (y - b.y_m)
+    ly = s * (x - b.x_m) + c * (y - b.y_m)
+    dx, dy = abs(lx) - b.size_x_m / 2, abs(ly) - b.size_y_m / 2
+    outside = math.hypot(max(dx, 0.0), max(dy, 0.0))
+    return outside if outside > 0 else max(dx, dy)
+
+
+# ---------------------------------------------------------------- builders
+
+
+def pole(seed: int = 0, course_m: float = 30.0) -> World:
+    """One 0.1 m pole in an open field, 1/2 of the way, a little off the line."""
+    rng = np.random.default_rng(seed)
+    offset = float(rng.uniform(-0.3, 0.3))
+    return World(name="pole", seed=seed, start_xy_m=(0.0, 0.0), start_yaw_rad=0.0,
+                 goal_xy_m=(course_m, 0.0),
+                 cylinders=(Cylinder(course_m / 2, offset, 0.1, 6.0, "stripes"),),
+                 bounds_m=(-5.0, -12.0, course_m + 5, 12.0))
+
+
+def forest(seed: int = 0, grid_m: float = 5.0, jitter_m: float = 2.5,
+           course_m: float = 40.0, name: str = "forest",
+           radius_range_m: tuple[float, float] = (0.15, 0.4)) -> World:
+    """Trees on a jittered grid around a straight course along +x."""
+    rng = np.random.default_rng(seed)
+    margin = 10.0
+    xs = np.arange(-margin, course_m + margin + 1e-9, grid_m)
+    ys = np.arange(-margin - grid_m, margin + grid_m + 1e-9, grid_m)
+    start, goal = (0.0, 0.0), (course_m, 0.0)
+    trees = []
+    for gx in xs:
+        for gy in ys:
+            x = float(gx + rng.uniform(-jitter_m, jitter_m))
+            y = float(gy + rng.uniform(-jitter_m, jitter_m))
+            r = float(rng.uniform(*radius_range_m))
+            if min(math.dist((x, y), start), math.dist((x, y), goal)) < CLEAR_ZONE_M + r:
+                continue
+            trees.append(Cylinder(x, y, r, TRUNK_HEIGHT_M, "bark"))
+    # a random heading at the start, as in the paper's problem definition (within +-30 deg)
+    yaw = float(rng.uniform(-math.pi / 6, math.pi / 6))
+    return World(name=name, seed=seed, start_xy_m=start, start_yaw_rad=yaw, goal_xy_m=goal,
+                 cylinders=tuple(trees),
+                 bounds_m=(-margin, -margin - grid_m, course_m + margin, margin + grid_m),
+                 extra={"grid_m": grid_m, "jitter_m": jitter_m})
+
+
+def forest_dense(seed: int = 0, course_m: float = 40.0) -> World:
+    return forest(seed, grid_m=3.0, jitter_m=1.5, course_m=course_m, name="forest-dense")
+
+
+def bugtrap(seed: int = 0) -> World:
+    """A U of walls around the start, open away from the goal (the goal lies at +x)."""
+    rng = np.random.default_rng(seed)
+    depth, width, t, h = 6.0, 8.0, 0.3, 4.0
+    jitter = float(rng.uniform(-0.5, 0.5))
+    back_x = 3.0 + jitter  # the closed side, between start and goal
+    boxes = (
+        Box(back_x, 0.0, t, width, h),  # facing the vehicle
+        Box(back_x - depth / 2, width / 2, depth, t, h),  # left arm
+        Box(back_x - depth / 2, -width / 2, depth, t, h),  # right arm
+    )
+    return World(name="bugtrap", seed=seed, start_xy_m=(0.0, 0.0), start_yaw_rad=0.0,
+                 goal_xy_m=(20.0, 0.0), boxes=boxes, bounds_m=(-12.0, -12.0, 25.0, 12.0))
+
+
+def town(seed: int = 0) -> World:
+    """Blocks of buildings on a street grid; the goal lies diagonally across town."""
+    rng = np.random.default_rng(seed)
+    block, street = 10.0, 6.0
+    boxes = []
+    pitch = block + street
+    for i in range(3):
+        for j in range(-1, 2):
+            cx = street / 2 + block / 2 + i * pitch + 2.0
+            cy = j * pitch
+            sx = float(rng.uniform(0.6, 1.0)) * block
+            sy = float(rng.uniform(0.6, 1.0)) * block
+            boxes.append(Box(cx, cy, sx, sy, float(rng.uniform(5, 15)), 0.0, "brick"))
+    goal = (3 * pitch + 4.0, float(rng.choice([-1, 1])) * pitch / 2)
+    return World(name="town", seed=seed, start_xy_m=(0.0, -pitch / 2), start_yaw_rad=0.0,
+                 goal_xy_m=goal, boxes=tuple(boxes), bounds_m=(-6.0, -30.0, 56.0, 30.0))
+
+
+BUILDERS = {
+    "pole": pole,
+    "forest": forest,
+    "forest-dense": forest_dense,
+    "bugtrap": bugtrap,
+    "town": town,
+}
+
+
+def from_file(path: str | Path, seed: int = 0) -> World:
+    p = Path(path)
+    text = p.read_text()
+    data = tomllib.loads(text) if p.suffix == ".toml" else json.loads(text)
+    try:
+        cyl = tuple(Cylinder(float(c["x"]), float(c["y"]), float(c["radius"]),
+                             float(c.get("height", TRUNK_HEIGHT_M)), c.get("texture", "bark"))
+                    for c in data.get("cylinders", []))
+        boxes = tuple(Box(float(b["x"]), float(b["y"]), float(b["size_x"]), float(b["size_y"]),
+                          float(b.get("height", 3.0)), math.radians(float(b.get("yaw_deg", 0))),
+                          b.get("texture", "brick"))
+                      for b in data.get("boxes", []))
+        start, goal = data["start"], data["goal"]
+        world = World(name=data.get("name", p.stem), seed=seed,
+                      start_xy_m=(float(start[0]), float(start[1])),
+                      start_yaw_rad=math.radians(float(data.get("start_yaw_deg", 0.0))),
+                      goal_xy_m=(float(goal[0]), float(goal[1])),
+                      altitude_m=float(data.get("altitude", 2.0)), cylinders=cyl, boxes=boxes,
+                      bounds_m=tuple(data.get("bounds", (-10, -10, 50, 10))))  # type: ignore
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise ValueError(f"world file {p}: {type(exc).__name__}: {exc} (see "
+                         f"sim/worlds/example.toml)") from None
+    return world
+
+
+def build_world(name: str, seed: int = 0) -> World:
+    """A built-in world by name, or a world file by path."""
+    if name in BUILDERS:
+        return BUILDERS[name](seed)
+    if Path(name).suffix in (".toml", ".json") and Path(name).exists():
+        return from_file(name, seed)
+    raise ValueError(f"world {name!r}: not one of {', '.join(BUILDERS)} nor an existing "
+                     f".toml/.json file")
