@@ -116,6 +116,9 @@ class PlannerConfig:
     w_camera: float = opt(0.5, "eq. 3 camera weight w_C (w_C + w_L = 1)", lo=0.0, hi=1.0)
     w_lidar: float = opt(0.5, "eq. 3 lidar weight w_L", lo=0.0, hi=1.0)
     step_deg: float = opt(10.0, "paper: yaw step per sector of offset", lo=0.0, hi=90.0)
+    paper_tie_tolerance: float = opt(
+        0.05, "paper: sectors within this of min(P) count as minimal (0 = literal equality)",
+        lo=0.0, hi=1.0)
     speed_m_s: float = opt(4.5, "cruise speed (a goal may set its own)", lo=0.0, hi=30.0)
     altitude_m: float = opt(2.0, "flight altitude (a goal may set its own)", lo=0.2, hi=500.0)
     acceptance_radius_m: float = opt(1.0, "arrived within this of the goal", lo=0.05, hi=50.0)
@@ -198,6 +201,8 @@ PLANNER_PRESETS: dict[str, tuple[str, ...]] = {
                     "planner.w_lidar=0"),
     "paper-lidar-only": ("planner.mode=paper", "camera.mode=paper", "planner.w_camera=0",
                          "planner.w_lidar=1"),
+    "paper-literal": ("planner.mode=paper", "camera.mode=paper",
+                      "planner.paper_tie_tolerance=0"),
     "straight": ("planner.mode=straight",),
     **{f"foam-no-{s.replace('_', '-')}": ("planner.mode=foam", "camera.mode=foam",
                                          f"planner.{s}=false") for s in PLANNER_SWITCHES},

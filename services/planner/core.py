@@ -72,10 +72,14 @@ class PlanOutput:
     decision: PlannerDecision
 
 
-def min_yaw_cost(p: np.ndarray) -> int:
-    """The paper's minYawCost: the minimum-occupancy sector nearest the median."""
+def min_yaw_cost(p: np.ndarray, tie_tolerance: float = 0.0) -> int:
+    """The paper's minYawCost: the minimum-occupancy sector nearest the median.
+
+    Sectors within ``tie_tolerance`` of the minimum count as minimal (see
+    docs/algorithm.md: with a camera in the loop no two values are ever equal).
+    """
     med = median_index(len(p))
-    candidates = np.flatnonzero(p <= p.min() + EQUAL_OCCUPANCY)
+    candidates = np.flatnonzero(p <= p.min() + max(tie_tolerance, EQUAL_OCCUPANCY))
     return int(min(candidates, key=lambda h: (abs(h - med), h)))
 
 
@@ -224,7 +228,7 @@ class PlannerCore:
             return self._output(now_ns, cmd, "cruise", sensors, "straight to the goal",
                                 source_ns, p=p, cap=cruise, dist=dist)
         if self.paper:
-            chosen = min_yaw_cost(p)
+            chosen = min_yaw_cost(p, cfg.paper_tie_tolerance)
             med = median_index(self.m)
             yaw_cmd = yaw + goal_bearing if chosen == med else \
                 paper_yaw_rad(yaw, chosen, self.m, math.radians(cfg.step_deg))

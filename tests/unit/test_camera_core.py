@@ -1,0 +1,131 @@
+"""Camera core, GIVEN / WHEN / THEN from eq. 1 and the LK tracking."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from foam_common.config import load_config
+from services.camera.core import CameraCore
+
+W, H = 640, 480
+
+
+def texture(seed: int = 0, w: int = W + 200, h: int = H + 200) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = (rng.random((h // 8, w // 8)) * 255).astype(np.uint8)
+    return cv2.GaussianBlur(cv2.resize(img, (w, h), interpolation=cv2.INTER_NEAREST), (0, 0), 1.5)
+
+
+def core(*overrides: str) -> CameraCore:
+    return CameraCore(load_config(overrides=list(overrides), env={}).camera)
+
+
+def run_shift(c: CameraCore, dx: float, dy: float, frames: int = 6, **kw):
+    base = texture()
+    occ = None
+    for k in range(frames):
+        m = np.float32([[1, 0, -100 - dx * k], [0, 1, -100 - dy * k]])
+        frame = cv2.warpAffine(base, m, (W, H), flags=cv2.INTER_LINEAR)
+        occ = c.process(frame, k * 33_333_333, **kw)
+    return occ
+
+
+@pytest.mark.parametrize("mode", ["paper", "foam"])
+def test_a_known_shift_gives_lk_flow_within_a_tenth_of_a_pixel(mode):
+    # GIVEN a textured image translated by (2.0, 1.0) px per frame
+    c = core(f"camera.mode={mode}", "camera.horizon_band=false")
+    run_shift(c, 2.0, 1.0)
+    f = c.last_features
+    # THEN each feature's per-frame flow is |(2, 1)| within 0.1 px
+    assert len(f.flow_px) > 50
+    assert np.median(np.abs(f.flow_px - math.hypot(2.0, 1.0))) < 0.1
+
+
+@pytest.mark.parametrize("mode", ["paper", "foam"])
+def test_uniform_flow_gives_uniform_occupancy(mode):
+    c = core(f"camera.mode={mode}", "camera.horizon_band=false")
+    occ = run_shift(c, 3.0, 0.0)
+    p = np.array(occ.occupancy)
+    # eq. 1 with equal flow everywhere: each sector's share is its share of the features
+    counts = np.array(occ.feature_count)
+    assert p.sum() == pytest.approx(1.0, abs=1e-6)
+    assert np.allclose(p, counts / counts.sum(), atol=0.02)
+    assert p.max() - p.min() < 0.1
+
+
+def test_faster_flow_in_one_sector_raises_its_occupancy():
+    # GIVEN the left third moving 4x faster than the rest (a near obstacle on the left)
+    c = core("camera.mode=foam", "camera.horizon_band=false")
+    base = texture(1)
+    for k in range(6):
+        frame = cv2.warpAffine(base, np.float32([[1, 0, -100 - 1.0 * k], [0, 1, -100]]),
+                               (W, H))
+        near = cv2.warpAffine(base, np.float32([[1, 0, -100 - 4.0 * k], [0, 1, -100]]), (W, H))
+        frame[:, : W // 3] = near[:, : W // 3]
+        occ = c.process(frame, k * 33_333_333)
+    p = np.array(occ.occupancy)
+    assert p[:3].mean() > 2.5 * p[4:].mean()
+
+
+def test_a_blank_image_gives_no_features_and_unknown_sectors():
+    c = core("camera.mode=foam")
+    blank = np.full((H, W), 128, np.uint8)
+    for k in range(4):
+        occ = c.process(blank, k * 33_333_333)
+    assert sum(occ.feature_count) == 0
+    assert sum(occ.occupancy) == 0.0
+    assert all(occ.unknown)
+
+
+def test_paper_mode_never_reports_unknown():
+    c = core("camera.mode=paper")
+    blank = np.full((H, W), 128, np.uint8)
+    occ = c.process(blank, 0)
+    assert not any(occ.unknown)
+
+
+def test_derotation_removes_the_flow_of_a_pure_yaw():
+    # GIVEN the image motion of a pure yaw rate (built from the pinhole model)
+    c = core("camera.mode=foam", "camera.horizon_band=false")
+    yaw_rate, dt = 0.5, 1 / 30
+    f = c.focal_px(W, math.radians(90))
+    base = texture(2)
+    shift = f * yaw_rate * dt  # centre-of-image shift per frame
+    occ = None
+    for k in range(6):
+        frame = cv2.warpAffine(base, np.float32([[1, 0, -100 + shift * k], [0, 1, -100]]),
+                               (W, H))
+        occ = c.process(frame, int(k * dt * 1e9), yaw_rate_rad_s=yaw_rate)
+    # THEN near the image centre (where the model is a translation) the flow is ~0
+    pts, flow = c.last_features.points_px, c.last_features.flow_px
+    centre = np.abs(pts[:, 0] - W / 2) < 60
+    assert centre.sum() > 5
+    assert np.median(flow[centre]) < 0.25 * shift
+    # and without derotation it is the full shift
+    c2 = core("camera.mode=foam", "camera.horizon_band=false", "camera.derotate=false")
+    for k in range(6):
+        frame = cv2.warpAffine(base, np.float32([[1, 0, -100 + shift * k], [0, 1, -100]]),
+                               (W, H))
+        c2.process(frame, int(k * dt * 1e9), yaw_rate_rad_s=yaw_rate)
+    pts2, flow2 = c2.last_features.points_px, c2.last_features.flow_px
+    assert np.median(flow2[np.abs(pts2[:, 0] - W / 2) < 60]) == pytest.approx(shift, rel=0.1)
+    assert occ is not None
+
+
+def test_the_horizon_band_drops_the_ground_and_follows_pitch():
+    c = core("camera.mode=foam")
+    pts = np.array([[320.0, 240.0], [320.0, 470.0], [320.0, 10.0]], np.float32)
+    level = c.in_band(pts, (H, W), math.radians(90), 0.0, 0.0)
+    assert level.tolist() == [True, False, True]  # horizon yes, near ground no, sky 40 deg ok
+    # pitched 20 deg nose down, the horizon moves up: the centre row is now the ground
+    pitched = c.in_band(pts, (H, W), math.radians(90), 0.0, math.radians(20))
+    assert pitched.tolist()[0] is False
+
+
+def test_rejects_colour_frames():
+    with pytest.raises(ValueError, match="grayscale"):
+        core().process(np.zeros((H, W, 3), np.uint8), 0)

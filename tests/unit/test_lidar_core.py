@@ -1,0 +1,161 @@
+"""Lidar core, GIVEN / WHEN / THEN from eq. 2, and over real recorded scans."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from foam_common.config import load_config
+from foam_common.messages import LidarScan
+from services.lidar.core import LidarCore
+
+N = 1440
+INC = 2 * math.pi / N
+
+
+def empty_ranges() -> np.ndarray:
+    return np.full(N, np.inf, np.float32)
+
+
+def scan(ranges: np.ndarray, angle_min: float = -math.pi, inc: float = INC) -> LidarScan:
+    return LidarScan(1, 1, angle_min, inc, 40.0, ranges.astype(np.float32))
+
+
+def beam(bearing_deg: float) -> int:
+    return int(round((math.radians(bearing_deg) + math.pi) / INC))
+
+
+def core(*overrides: str) -> LidarCore:
+    return LidarCore(load_config(overrides=list(overrides), env={}).lidar)
+
+
+def test_a_single_return_fills_exactly_its_sector_with_eq2():
+    # GIVEN one return at 12 deg left, 4 m away (sector 3 of 9: bearings (10, 20] deg)
+    r = empty_ranges()
+    r[beam(12.0)] = 4.0
+    # WHEN the core runs
+    occ = core().process(scan(r))
+    # THEN eq. 2 puts all the weight (d_max - d = 6) in that sector: P = 6 / (eps + 6)
+    expected = 6.0 / (1e-6 + 6.0)
+    assert occ.occupancy[3] == pytest.approx(expected, rel=1e-12)
+    assert sum(occ.occupancy[:3]) + sum(occ.occupancy[4:]) == 0.0
+    assert occ.nearest_range_m[3] == pytest.approx(4.0)
+    assert all(math.isinf(x) for i, x in enumerate(occ.nearest_range_m) if i != 3)
+
+
+def test_two_returns_share_in_proportion_to_d_max_minus_d():
+    r = empty_ranges()
+    r[beam(0.0)] = 2.0  # weight 8, median sector
+    r[beam(-40.0)] = 8.0  # weight 2, rightmost sector
+    occ = core().process(scan(r))
+    assert occ.occupancy[4] == pytest.approx(0.8, rel=1e-6)
+    assert occ.occupancy[8] == pytest.approx(0.2, rel=1e-6)
+
+
+def test_returns_outside_the_fov_and_beyond_d_max_add_nothing():
+    r = empty_ranges()
+    r[beam(60.0)] = 1.0  # outside the 90 deg FOV
+    r[beam(0.0)] = 15.0  # beyond d_max
+    occ = core().process(scan(r))
+    assert sum(occ.occupancy) == 0.0
+    assert occ.nearest_range_m[4] == pytest.approx(15.0)  # but it is still the nearest
+
+
+@pytest.mark.parametrize("value", [0.0, np.nan, np.inf, 0.01, 41.0])
+def test_no_return_is_never_an_obstacle(value):
+    r = empty_ranges()
+    r[beam(0.0) - 3: beam(0.0) + 3] = value
+    occ = core().process(scan(r))
+    assert sum(occ.occupancy) == 0.0
+    assert math.isinf(occ.nearest_range_m[4])
+    assert math.isinf(occ.free_distance_m[4])
+
+
+def test_free_distance_sees_a_pole_beside_the_corridor():
+    # a pole 0.3 m right of the nose line, 5 m ahead: inside a 0.5 m half-width corridor
+    r = empty_ranges()
+    b = math.degrees(math.atan2(-0.3, 5.0))
+    r[beam(b)] = math.hypot(5.0, 0.3)
+    occ = core().process(scan(r))
+    expected = 5.0 - math.sqrt(0.5**2 - 0.3**2)
+    assert occ.free_distance_m[4] == pytest.approx(expected, abs=0.02)
+    # sectors pointing well away from it are clear
+    assert math.isinf(occ.free_distance_m[0])
+
+
+def test_pitched_down_the_ground_is_filtered_but_real_obstacles_stay():
+    # GIVEN a scan whose forward beams hit the ground 5.8 m ahead (2 m up, pitched 20 deg)
+    pitch = math.radians(20)
+    r = empty_ranges()
+    for deg in np.arange(-45, 45, 0.25):
+        a = math.radians(deg)
+        down = math.sin(pitch) * math.cos(a)
+        r[beam(deg)] = 2.0 / down
+    r[beam(90.0)] = 3.0  # a tree to the left, on the level
+    s = scan(r)
+    # WHEN filtered with the attitude THEN the ground vanishes from eq. 2
+    assert sum(core().process(s, pitch_rad=pitch, height_m=2.0).occupancy) == 0.0
+    # and without the filter it fills the sectors
+    assert sum(core("lidar.filter_ground=false").process(s, pitch_rad=pitch,
+                                                          height_m=2.0).occupancy) > 0.99
+    # the tree beside (outside the FOV) still limits nothing ahead, but is not dropped
+    occ = core().process(s, pitch_rad=pitch, height_m=2.0)
+    assert occ.free_distance_m[0] > 0
+
+
+def test_a_sector_without_beams_is_unknown():
+    # a 30 deg scan straight ahead leaves the outer sectors without beams
+    n = 60
+    occ = core().process(LidarScan(1, 1, math.radians(-15), math.radians(0.5), 40.0,
+                                   np.full(n, 5.0, np.float32)))
+    assert occ.unknown[0] and occ.unknown[8] and not occ.unknown[4]
+
+
+def _check_real(occ, ranges, angles, cfg) -> None:
+    p = np.array(occ.occupancy)
+    assert ((p >= 0) & (p <= 1)).all()
+    assert p.sum() == pytest.approx(1.0, abs=1e-4) or p.sum() == 0.0
+    from foam_common.sectors import sector_of_bearing
+
+    sec = sector_of_bearing(angles, cfg.sectors, math.radians(cfg.hfov_deg))
+    valid = np.isfinite(ranges) & (ranges >= cfg.range_min_m) & (ranges <= 40.0)
+    for i in range(cfg.sectors):
+        mine = ranges[(sec == i) & valid]
+        want = mine.min() if mine.size else math.inf
+        assert occ.nearest_range_m[i] == pytest.approx(want)
+
+
+def test_all_641_real_scans_of_a_hokuyo(shared_data):
+    # GIVEN BreezySLAM's real Hokuyo URG-04LX log: 682 beams over 240 deg, mm, 0 = none
+    lines = (shared_data / "breezyslam_exp2.dat").read_text().split("\n")
+    scans = [ln.split() for ln in lines if ln.strip()]
+    assert len(scans) == 641
+    c = core()
+    n = 682
+    inc = math.radians(240) / (n - 1)
+    angles = math.radians(-120) + inc * np.arange(n)
+    for fields in scans:
+        r_mm = np.array([float(x) for x in fields[24:24 + n]])
+        assert r_mm.size == n
+        r = (r_mm / 1000.0).astype(np.float32)
+        occ = c.process(LidarScan(1, 1, math.radians(-120), inc, 40.0, r))
+        _check_real(occ, r, angles, c.cfg)
+
+
+def test_the_real_pythonrobotics_scan(shared_data):
+    rows = [ln.split(",") for ln in (shared_data / "pythonrobotics_lidar01.csv").read_text()
+            .split("\n") if ln.strip()]
+    ang = np.array([float(a) for a, _ in rows])
+    dist = np.array([float(d) for _, d in rows])
+    # resample onto the message's regular grid (0.5 deg), keeping the nearest return per bin
+    inc = math.radians(0.5)
+    n = int(round(2 * math.pi / inc))
+    grid = np.full(n, np.inf, np.float32)
+    idx = np.round((((ang + math.pi) % (2 * math.pi))) / inc).astype(int) % n
+    np.minimum.at(grid, idx, dist.astype(np.float32))
+    c = core()
+    occ = c.process(LidarScan(1, 1, -math.pi, inc, 40.0, grid))
+    _check_real(occ, grid, -math.pi + inc * np.arange(n), c.cfg)
+    assert sum(occ.occupancy) > 0.99  # a room around the sensor: every sector sees a wall

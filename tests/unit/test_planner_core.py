@@ -1,0 +1,218 @@
+"""Planner core: the paper's choice on hand-made vectors, and the foam extensions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from foam_common.config import load_config
+from foam_common.messages import Goal, SectorOccupancy, VehicleState
+from services.planner.core import (
+    PlannerCore,
+    carrot_enu,
+    fuse,
+    min_yaw_cost,
+    paper_yaw_rad,
+    stopping_speed_m_s,
+)
+
+FOV = math.radians(90)
+M = 9
+INF = (math.inf,) * M
+T0 = 10_000_000_000
+
+
+def occ(source: str, p, stamp: int = T0, unknown=None, free=INF) -> SectorOccupancy:
+    p = tuple(float(x) for x in p)
+    return SectorOccupancy(stamp, 1, source, FOV, p, tuple(unknown or (False,) * M), (5,) * M,
+                           INF, tuple(free))
+
+
+def state(stamp: int = T0, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> VehicleState:
+    return VehicleState(stamp, 1, (x, y, 2.0), (0.0, 0.0, 0.0), 0.0, 0.0, yaw, 0.0, True,
+                        "OFFBOARD")
+
+
+def planner(*overrides: str) -> PlannerCore:
+    cfg = load_config(overrides=list(overrides), env={})
+    p = PlannerCore(cfg.planner, M, FOV)
+    p.set_goal(Goal(T0, 1, (40.0, 0.0, 2.0), 4.5, 1.0, (0.0, 0.0, 2.0)), state())
+    return p
+
+
+# ------------------------------------------------ the paper
+
+
+@pytest.mark.parametrize("p, chosen", [
+    ([0, 0, 0, 0, 0, 0, 0, 0, 0], 4),  # all free: the median
+    ([0, 0, 0, 0, 1, 0, 0, 0, 0], 3),  # blocked ahead: the nearest, left first on a tie
+    ([0.1, 0.1, 0.1, 0.2, 0.2, 0, 0.2, 0.1, 0], 5),  # the unique minimum nearest the median
+    ([0, .2, .2, .2, .2, .2, .2, .2, 0], 0),  # both ends minimal: left first
+    ([.2, .2, .2, .2, .2, .2, .2, .2, 0], 8),
+])
+def test_min_yaw_cost_on_hand_made_vectors(p, chosen):
+    assert min_yaw_cost(np.array(p, float)) == chosen
+
+
+def test_tolerance_widens_what_counts_as_minimal():
+    p = np.array([.05, .2, .2, .2, .06, .2, .2, .2, .2])
+    assert min_yaw_cost(p) == 0
+    assert min_yaw_cost(p, 0.02) == 4
+
+
+@pytest.mark.parametrize("chosen, step_deg", [(4, 0), (5, -10), (8, -40), (3, 10), (0, 40)])
+def test_paper_yaw_step_is_ten_degrees_per_sector_right_negative(chosen, step_deg):
+    got = paper_yaw_rad(0.3, chosen, M, math.radians(10))
+    assert math.degrees(got - 0.3) == pytest.approx(step_deg)
+
+
+def test_paper_fusion_is_eq3_with_weights_summing_to_one():
+    c, lidar = occ("camera", [.5, .5, 0, 0, 0, 0, 0, 0, 0]), occ("lidar", [0] * 8 + [1])
+    p, _, sensors = fuse(c, lidar, 0.3, 0.7, unknown_as_occupied=False)
+    assert sensors == "fused"
+    assert np.allclose(p, 0.3 * np.array(c.occupancy) + 0.7 * np.array(lidar.occupancy))
+
+
+def test_paper_mode_turns_right_when_the_left_is_occupied():
+    pl = planner("planner.mode=paper")
+    c = occ("camera", [0.3, 0.3, 0.2, 0.1, 0.1, 0, 0, 0, 0])
+    lidar = occ("lidar", [0.2, 0.2, 0.2, 0.2, 0.2, 0, 0, 0, 0])
+    out = pl.step(T0, state(), c, lidar)
+    assert out.decision.chosen_sector == 5 and out.decision.mode == "avoid"
+    assert math.degrees(out.command.yaw_rad) == pytest.approx(-10.0)
+    assert out.command.speed_m_s == 4.5  # constant speed
+    assert out.command.altitude_m == 2.0
+
+
+def test_paper_mode_steers_to_the_goal_when_ahead_is_free():
+    pl = planner("planner.mode=paper")
+    pl.set_goal(Goal(T0, 1, (10.0, 10.0, 2.0), 4.5, 1.0, None), state())
+    out = pl.step(T0, state(), occ("camera", [0] * 9), occ("lidar", [0] * 9))
+    assert out.decision.chosen_sector == 4
+    assert math.degrees(out.command.yaw_rad) == pytest.approx(45.0)
+
+
+# ------------------------------------------------ foam
+
+
+def test_every_sector_blocked_means_stop():
+    pl = planner()
+    lidar = occ("lidar", [1 / 9] * 9, free=[0.5] * 9)
+    out = pl.step(T0, state(), occ("camera", [1 / 9] * 9), lidar)
+    assert out.decision.mode == "stop"
+    assert out.command.speed_m_s == 0.0
+    assert all(out.decision.blocked)
+
+
+def test_clearance_blocks_a_short_corridor_even_at_zero_occupancy():
+    pl = planner()
+    free = [math.inf] * 9
+    free[4] = 1.0  # eq. 2 says nothing (a return beside the corridor) but the corridor is short
+    out = pl.step(T0, state(), occ("camera", [1 / 9] * 9), occ("lidar", [0] * 9, free=free))
+    assert out.decision.blocked[4]
+    assert out.decision.chosen_sector in (3, 5)
+
+
+def test_speed_scales_with_the_free_distance():
+    pl = planner()
+    free = [3.0] * 9
+    out = pl.step(T0, state(), occ("camera", [1 / 9] * 9), occ("lidar", [0] * 9, free=free))
+    v = out.command.speed_m_s
+    assert 0 < v < 4.5
+    assert v <= stopping_speed_m_s(np.array([3.0]), 4.0, 0.25)[0] + 1e-9
+
+
+def test_stopping_speed_solves_the_braking_equation():
+    v = float(stopping_speed_m_s(np.array([10.5]), 4.0, 0.25)[0])
+    assert v * 0.25 + v * v / 8.0 == pytest.approx(10.0)
+    assert math.isinf(stopping_speed_m_s(np.array([math.inf]), 4.0, 0.25)[0])
+
+
+def test_goal_directed_choice_heads_for_the_carrot():
+    pl = planner()
+    # the vehicle is 4 m left of the line: the carrot pulls it right
+    out = pl.step(T0, state(y=4.0), occ("camera", [1 / 9] * 9), occ("lidar", [0] * 9))
+    assert out.decision.desired_sector > 4
+    assert out.command.yaw_rad < 0
+    assert carrot_enu(np.array([10.0, 4.0]), np.zeros(2), np.array([40.0, 0]), 6.0)[0] == 16.0
+
+
+def test_hysteresis_keeps_the_sector_against_a_small_advantage():
+    pl = planner()
+    free = [math.inf] * 9
+    free[4] = 0.5
+    lidar = occ("lidar", [0] * 9, free=free)
+    first = pl.step(T0, state(), occ("camera", [1 / 9] * 9), lidar).decision.chosen_sector
+    other = 3 if first == 5 else 5
+    cam = [1 / 9] * 9
+    cam[first] += 0.02  # the other side is now slightly better
+    cam[other] -= 0.02
+    again = pl.step(T0 + 33_000_000, state(T0 + 33_000_000), occ("camera", cam, T0 + 33_000_000),
+                    occ("lidar", [0] * 9, T0 + 33_000_000, free=free))
+    assert again.decision.chosen_sector == first
+    nohyst = planner("planner.hysteresis=false")
+    nohyst.step(T0, state(), occ("camera", [1 / 9] * 9), lidar)
+    switched = nohyst.step(T0 + 33_000_000, state(T0 + 33_000_000),
+                           occ("camera", cam, T0 + 33_000_000),
+                           occ("lidar", [0] * 9, T0 + 33_000_000, free=free))
+    assert switched.decision.chosen_sector == other
+
+
+def test_unknown_camera_sector_takes_the_lidar_value_alone():
+    cam = occ("camera", [0.5, 0.5, 0, 0, 0, 0, 0, 0, 0],
+              unknown=[False, False, False, False, True, False, False, False, False])
+    lidar = occ("lidar", [0, 0, 0, 0, 1, 0, 0, 0, 0])
+    p, blind, _ = fuse(cam, lidar, 0.5, 0.5, unknown_as_occupied=True)
+    assert p[4] == pytest.approx(1.0)  # not 0.5: the camera's "0" there meant "no idea"
+    assert not blind.any()
+    p, blind, sensors = fuse(cam, None, 0.5, 0.5, unknown_as_occupied=True)
+    assert sensors == "camera-only" and blind[4]
+
+
+def test_arrival_holds_position():
+    pl = planner()
+    out = pl.step(T0, state(x=39.5), occ("camera", [0] * 9), occ("lidar", [0] * 9))
+    assert out.decision.mode == "arrived" and out.command.hold
+
+
+# ------------------------------------------------ watchdogs
+
+
+def test_stale_camera_flies_lidar_only_with_a_lower_cap():
+    pl = planner()
+    old_cam = occ("camera", [0] * 9, stamp=T0 - 1_000_000_000)
+    out = pl.step(T0, state(), old_cam, occ("lidar", [0] * 9))
+    assert out.decision.sensors == "lidar-only"
+    assert out.command.speed_m_s <= 3.0
+
+
+def test_stale_lidar_flies_camera_only_with_a_lower_cap_still():
+    pl = planner()
+    out = pl.step(T0, state(), occ("camera", [0] * 9), occ("lidar", [0] * 9, T0 - 10**9))
+    assert out.decision.sensors == "camera-only"
+    assert out.command.speed_m_s <= 1.5
+
+
+def test_both_stale_means_one_stop_command_then_silence():
+    pl = planner()
+    old = T0 - 1_000_000_000
+    first = pl.step(T0, state(), occ("camera", [0] * 9, old), occ("lidar", [0] * 9, old))
+    assert first.decision.mode == "failsafe"
+    assert first.command is not None and first.command.hold and first.command.speed_m_s == 0
+    second = pl.step(T0 + 10**8, state(T0 + 10**8), occ("camera", [0] * 9, old),
+                     occ("lidar", [0] * 9, old))
+    assert second.command is None and second.decision.mode == "failsafe"
+
+
+def test_a_stale_state_is_a_failsafe():
+    pl = planner()
+    out = pl.step(T0, state(T0 - 10**9), occ("camera", [0] * 9), occ("lidar", [0] * 9))
+    assert out.decision.mode == "failsafe" and out.decision.reason == "vehicle state stale"
+
+
+def test_without_a_goal_there_is_no_command():
+    cfg = load_config(env={})
+    out = PlannerCore(cfg.planner, M, FOV).step(T0, state(), None, None)
+    assert out.command is None and out.decision.mode == "idle"
