@@ -19,6 +19,7 @@ A control loop reads the newest value from a :class:`Latest` slot.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import threading
@@ -219,10 +220,8 @@ class Bus:
             return
         self._closed = True
         for d in reversed(self._decls):
-            try:
+            with contextlib.suppress(Exception):  # already gone with a dead router
                 d.undeclare()
-            except Exception:  # already gone with a dead router: nothing left to do
-                pass
         self._decls.clear()
         self.session.close()
 

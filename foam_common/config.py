@@ -44,7 +44,7 @@ class ConfigError(ValueError):
     """A configuration value that is not allowed; the text names field, value and rule."""
 
 
-def opt(default: Any, help: str = "", **rules: Any) -> Any:  # noqa: A002 - mirrors argparse
+def opt(default: Any, help: str = "", **rules: Any) -> Any:
     return field(default=default, metadata={"help": help, **rules})
 
 

@@ -20,14 +20,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from foam_common.config import SimConfig, parse_resolution
-from foam_common.messages import EpisodeResult, Goal, Image, LidarScan, VehicleState, \
-    VelocityCommand
+from foam_common.messages import (
+    EpisodeResult,
+    Goal,
+    Image,
+    LidarScan,
+    VehicleState,
+    VelocityCommand,
+)
 from sim.physics import Camera, Lidar, Quadcopter, Scene, Setpoint, VehicleParams
 from sim.worlds import World
 
 log = logging.getLogger(__name__)
 NS_PER_S = 1_000_000_000
 ACCEPTANCE_RADIUS_M = 1.0
+# like PX4's COM_OF_LOSS_T: a setpoint this old is dropped and the vehicle holds
+SETPOINT_LOSS_S = 1.0
 
 
 @dataclass
@@ -128,7 +136,15 @@ class Episode:
                     start_enu_m=(sx, sy, alt))
 
     def apply(self, command: VelocityCommand | None, latency_ms: float | None = None) -> None:
-        """Use ``command`` from now on (None: keep the last one, as an autopilot would)."""
+        """Use ``command`` from now on. None keeps the last one, as an autopilot would,
+        until it is ``SETPOINT_LOSS_S`` old: then the vehicle holds where it is."""
+        last = self.last_command
+        if command is None and last is not None and not last.hold and \
+                (self.time_ns - last.stamp_ns) / NS_PER_S > SETPOINT_LOSS_S:
+            log.warning("no setpoint for %.1f s: holding", SETPOINT_LOSS_S)
+            command = VelocityCommand(self.time_ns, last.seq, last.source_stamp_ns, 0.0,
+                                      last.course_rad, self.quad.setpoint.yaw_rad,
+                                      last.altitude_m, True)
         if command is not None:
             self.last_command = command
             if command.hold:

@@ -11,10 +11,14 @@ produces lag, tilt and overshoot as on a real vehicle.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import os
 import pkgutil
+import sys
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,7 +26,7 @@ import cv2
 import numpy as np
 import pybullet as pb
 
-from sim.worlds import Box, Cylinder, World
+from sim.worlds import Box, World
 
 log = logging.getLogger(__name__)
 G = 9.81
@@ -187,11 +191,27 @@ def _write_obj(path: Path, verts: list, idx: list, uvs: list, normals: list) -> 
     return str(path)
 
 
+@contextlib.contextmanager
+def quiet_stdout() -> Iterator[None]:
+    """Silence what pybullet's C code prints to stdout (the EGL plugin is chatty)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
 class Scene:
     """A pybullet client holding one world's ground and obstacles."""
 
     def __init__(self, world: World, textureless: bool = False, use_egl: bool = True) -> None:
-        self.cid = pb.connect(pb.DIRECT)
+        with quiet_stdout():
+            self.cid = pb.connect(pb.DIRECT)
         self.world = world
         self.renderer = pb.ER_TINY_RENDERER
         self.renderer_name = "tiny"
@@ -212,8 +232,9 @@ class Scene:
             log.info("renderer: TinyRenderer (pybullet has no eglRenderer plugin)")
             return
         try:
-            plugin = pb.loadPlugin(loader.get_filename(), "_eglRendererPlugin",  # type: ignore
-                                   physicsClientId=self.cid)
+            with quiet_stdout():
+                plugin = pb.loadPlugin(loader.get_filename(),  # type: ignore[union-attr]
+                                       "_eglRendererPlugin", physicsClientId=self.cid)
         except Exception as exc:  # no libEGL on this machine
             plugin = -1
             log.debug("EGL plugin failed: %s", exc)
@@ -244,7 +265,7 @@ class Scene:
         half = max(abs(x0), abs(x1), abs(y0), abs(y1)) + 60.0
         # a grid of tiles, each carrying the whole texture once (UVs are clamped)
         tile = 8.0
-        n = int(math.ceil(2 * half / tile))
+        n = math.ceil(2 * half / tile)
         verts, idx, uvs = [], [], []
         for i in range(n):
             for j in range(n):
@@ -301,7 +322,8 @@ class Scene:
 
     def close(self) -> None:
         try:
-            pb.disconnect(self.cid)
+            with quiet_stdout():
+                pb.disconnect(self.cid)
         except pb.error:
             pass
         self._tex_dir.cleanup()

@@ -8,13 +8,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
-from matplotlib.patches import Circle, Polygon  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.collections import LineCollection
+from matplotlib.patches import Circle, Polygon
 
-import numpy as np  # noqa: E402
-
-from sim.worlds import World  # noqa: E402
+from sim.worlds import World
 
 
 def draw_world(ax: plt.Axes, world: World) -> None:

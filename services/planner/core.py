@@ -307,7 +307,7 @@ class PlannerCore:
             self._progress.pop(0)
         if self._escape_side:
             elapsed = (now_ns - self._escape_since_ns) / 1e9
-            if dist < self._escape_entry_dist - ESCAPE_EXIT_GAIN_M and abs(goal_bearing) < 0.5 \
+            if (dist < self._escape_entry_dist - ESCAPE_EXIT_GAIN_M and abs(goal_bearing) < 0.5) \
                     or elapsed > ESCAPE_MAX_S:
                 self._escape_side = 0
                 self._progress.clear()

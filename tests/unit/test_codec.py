@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 
@@ -141,10 +142,8 @@ def test_numpy_scalars_are_accepted_when_encoding():
 @settings(max_examples=400, deadline=None)
 @given(st.binary(max_size=512))
 def test_random_bytes_only_ever_raise_decode_error(data):
-    try:
+    with contextlib.suppress(DecodeError):
         decode(data)
-    except DecodeError:
-        pass
 
 
 @settings(max_examples=200, deadline=None)
@@ -155,10 +154,8 @@ def test_random_bytes_only_ever_raise_decode_error(data):
 def test_random_maps_only_ever_raise_decode_error(d):
     d.setdefault("v", 1)
     d.setdefault("type", "VehicleState")
-    try:
+    with contextlib.suppress(DecodeError):
         decode(msgpack.packb(d, use_bin_type=True))
-    except DecodeError:
-        pass
 
 
 # ------------------------------------------------ against msgpack-test-suite.json

@@ -24,7 +24,7 @@ def scan(ranges: np.ndarray, angle_min: float = -math.pi, inc: float = INC) -> L
 
 
 def beam(bearing_deg: float) -> int:
-    return int(round((math.radians(bearing_deg) + math.pi) / INC))
+    return round((math.radians(bearing_deg) + math.pi) / INC)
 
 
 def core(*overrides: str) -> LidarCore:
@@ -151,7 +151,7 @@ def test_the_real_pythonrobotics_scan(shared_data):
     dist = np.array([float(d) for _, d in rows])
     # resample onto the message's regular grid (0.5 deg), keeping the nearest return per bin
     inc = math.radians(0.5)
-    n = int(round(2 * math.pi / inc))
+    n = round(2 * math.pi / inc)
     grid = np.full(n, np.inf, np.float32)
     idx = np.round((((ang + math.pi) % (2 * math.pi))) / inc).astype(int) % n
     np.minimum.at(grid, idx, dist.astype(np.float32))

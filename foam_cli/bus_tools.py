@@ -1,0 +1,174 @@
+"""Small tools on the bus: ``foam router``, ``goto``, ``status``, ``echo``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from foam_common import messages
+from foam_common.bus import (
+    DEFAULT_ENDPOINT,
+    Bus,
+    add_session_args,
+    config_from_args,
+    exit_on_config_error,
+    live_services,
+    open_session,
+    query_status,
+    router_config,
+)
+from foam_common.codec import DecodeError, decode
+from foam_common.runtime import Shutdown, now_ns
+
+# ---------------------------------------------------------------- router
+
+
+def add_router_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help=f"endpoint to listen on, repeatable (default {DEFAULT_ENDPOINT}); "
+                        f"tcp/0.0.0.0:7447 lets a ground station in")
+    p.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config (e.g. TLS)")
+    p.add_argument("--log-level", default="INFO")
+
+
+def run_router(args: argparse.Namespace) -> int:
+    zc = router_config(args.listen or [DEFAULT_ENDPOINT])
+    if args.zenoh_config:
+        from dataclasses import replace
+
+        zc = replace(zc, config_file=args.zenoh_config)
+    shutdown = Shutdown()
+    session = open_session(zc)
+    print(f"foam router: listening on {', '.join(zc.listen)} (Ctrl-C to stop)", flush=True)
+    try:
+        shutdown.wait(1e9)
+    finally:
+        session.close()
+    return 0
+
+
+# ---------------------------------------------------------------- goto
+
+
+def add_goto_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("x", type=float, help="goal east [m]")
+    p.add_argument("y", type=float, help="goal north [m]")
+    p.add_argument("--speed", type=float, default=4.5, help="[m/s]")
+    p.add_argument("--altitude", type=float, default=2.0, help="[m]")
+    p.add_argument("--acceptance", type=float, default=1.0, help="arrival radius [m]")
+    add_session_args(p)
+
+
+def run_goto(args: argparse.Namespace) -> int:
+    cfg = exit_on_config_error(lambda: config_from_args(args))
+    for name, v in (("x", args.x), ("y", args.y), ("speed", args.speed),
+                    ("altitude", args.altitude)):
+        if not math.isfinite(v):
+            raise SystemExit(f"foam goto: {name} = {v} is not a finite number")
+    goal = messages.Goal(stamp_ns=now_ns(), seq=1, position_enu_m=(args.x, args.y,
+                                                                  args.altitude),
+                         speed_m_s=args.speed, acceptance_radius_m=args.acceptance,
+                         start_enu_m=None)
+    with Bus.open(cfg, "cli") as bus:
+        pub = bus.publisher(bus.keys.goal)
+        time.sleep(0.5)  # let the route to the planner's subscriber form
+        pub.put(goal)
+        time.sleep(0.2)
+    print(f"goal ({args.x}, {args.y}) at {args.altitude} m, {args.speed} m/s -> {bus.keys.goal}")
+    return 0
+
+
+# ---------------------------------------------------------------- status
+
+
+def add_status_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="one JSON object per service")
+    p.add_argument("--timeout", type=float, default=2.0, help="[s]")
+    add_session_args(p)
+
+
+def run_status(args: argparse.Namespace) -> int:
+    cfg = exit_on_config_error(lambda: config_from_args(args))
+    with Bus.open(cfg, "cli") as bus:
+        time.sleep(0.3)
+        live = live_services(bus.session, bus.keys, args.timeout)
+        status = {s["service"]: s for s in query_status(bus.session, bus.keys, args.timeout)}
+    if args.json:
+        for name in live:
+            print(json.dumps(status.get(name, {"service": name})))
+        return 0
+    if not live:
+        print(f"no live services for vehicle {cfg.vehicle_id}")
+        return 1
+    print(f"{'service':<10} {'mode':<14} {'in':>8} {'out':>8} {'dropped':>8} {'rejected':>8}")
+    for name in live:
+        s = status.get(name, {})
+        c = s.get("counters", {})
+        print(f"{name:<10} {s.get('mode', '?')!s:<14} {c.get('received', '-'):>8} "
+              f"{c.get('published', '-'):>8} {c.get('dropped', '-'):>8} "
+              f"{c.get('rejected', '-'):>8}")
+    return 0
+
+
+# ---------------------------------------------------------------- echo
+
+
+def add_echo_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("key_expr", help="a key expression, e.g. foam/uav1/planner/** ")
+    p.add_argument("--count", type=int, default=0, help="stop after N messages")
+    p.add_argument("--json", action="store_true", help="JSON lines")
+    p.add_argument("--timeout", type=float, default=0.0, help="stop after this long [s]")
+    add_session_args(p)
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return [None if not math.isfinite(x) else float(x) for x in v.tolist()]
+    if isinstance(v, bytes):
+        return f"<{len(v)} bytes>"
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)
+    if isinstance(v, tuple | list):
+        return [_plain(x) for x in v]
+    return v
+
+
+def run_echo(args: argparse.Namespace) -> int:
+    import dataclasses
+    import queue
+
+    cfg = exit_on_config_error(lambda: config_from_args(args))
+    shutdown = Shutdown()
+    q: queue.Queue = queue.Queue()
+    with Bus.open(cfg, "cli") as bus:
+        sub = bus.session.declare_subscriber(
+            args.key_expr, lambda s: q.put((str(s.key_expr), s.payload.to_bytes())))
+        n, end = 0, time.monotonic() + args.timeout if args.timeout else math.inf
+        while not shutdown.requested and time.monotonic() < end:
+            try:
+                key, payload = q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                msg = decode(payload)
+                body = {k: _plain(v) for k, v in dataclasses.asdict(msg).items()}
+                record = {"key": key, "type": type(msg).__name__, **body}
+            except DecodeError as exc:
+                record = {"key": key, "error": str(exc), "bytes": len(payload)}
+            if args.json:
+                print(json.dumps(record), flush=True)
+            else:
+                print(f"--- {key}\n" + "\n".join(f"{k}: {v}" for k, v in record.items()
+                                                  if k != "key"), flush=True)
+            n += 1
+            if args.count and n >= args.count:
+                break
+        sub.undeclare()
+    return 0 if n or not args.count else 1
+
+

@@ -1,0 +1,277 @@
+"""``foam up`` and ``foam demo``: the embedded router plus every service as its own process.
+
+The launcher *is* the Zenoh router (a Python session in router mode), so nothing else
+has to be installed or started. It starts each service by its console script, exactly
+as a user would on a Jetson, and never imports them. Ctrl-C or SIGTERM stops them all
+(SIGTERM, then SIGKILL after a grace period); a child that dies is reported, and
+restarted with ``--restart``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from foam_common import messages as m
+from foam_common.bus import DEFAULT_ENDPOINT, Bus, open_session, router_config
+from foam_common.config import ConfigError, load_config, planner_preset
+from foam_common.keys import Keys, SimKeys
+from foam_common.runtime import Shutdown
+
+log = logging.getLogger("foam.up")
+SERVICES = ("camera", "lidar", "planner", "sim")
+STOP_GRACE_S = 5.0
+RESTART_DELAY_S = 1.0
+
+
+def console_script(name: str) -> list[str]:
+    """The command that runs a console script: beside this Python first, then PATH."""
+    local = Path(sys.executable).parent / name
+    if local.exists():
+        return [str(local)]
+    found = shutil.which(name)
+    if found:
+        return [found]
+    modules = {"foam-camera": "services.camera.service", "foam-lidar": "services.lidar.service",
+               "foam-planner": "services.planner.service", "foam-sim": "sim.service"}
+    return [sys.executable, "-m", modules[name]]
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    env: dict[str, str]
+    log_path: Path | None
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    exit_codes: list[int] = field(default_factory=list)
+
+    def start(self) -> None:
+        out = open(self.log_path, "ab") if self.log_path else None  # noqa: SIM115
+        self.proc = subprocess.Popen(self.argv, env=self.env, stdout=out or None,
+                                     stderr=subprocess.STDOUT if out else None,
+                                     start_new_session=True)
+        log.info("started %s (pid %d)%s", self.name, self.proc.pid,
+                 f", log {self.log_path}" if self.log_path else "")
+
+
+class Launcher:
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.shutdown = Shutdown()
+        self.children: list[Child] = []
+        self.endpoint = args.listen or DEFAULT_ENDPOINT
+        self.run_dir = Path(args.run_dir) if args.run_dir else None
+        self.overrides = list(planner_preset(args.planner)) + list(args.set or [])
+        if args.world:
+            self.overrides.append(f"sim.world={args.world}")
+        if args.speed is not None:
+            self.overrides += [f"sim.speed_m_s={args.speed}"]
+        if args.seed is not None:
+            self.overrides.append(f"sim.world_seed={args.seed}")
+        if getattr(args, "realtime", False):
+            self.overrides.append("sim.lockstep=false")
+        # refuse a bad configuration here, before any process starts
+        self.cfg = load_config(args.config, self.overrides)
+        self.services = [s.strip() for s in args.services.split(",") if s.strip()]
+        unknown = set(self.services) - set(SERVICES)
+        if unknown:
+            raise ConfigError(f"--services: {', '.join(sorted(unknown))} not among "
+                              f"{', '.join(SERVICES)}")
+
+    def child_env(self) -> dict[str, str]:
+        env = dict(os.environ)
+        env.update({"FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": self.endpoint,
+                    "FOAM_VEHICLE_ID": self.cfg.vehicle_id, "PYTHONUNBUFFERED": "1"})
+        env.pop("FOAM_ZENOH_LISTEN", None)
+        return env
+
+    def spawn_all(self) -> None:
+        sets = [a for o in self.overrides for a in ("--set", o)]
+        if self.args.config:
+            sets += ["--config", self.args.config]
+        for name in self.services:
+            argv = console_script(f"foam-{name}") + sets
+            if name == "sim" and self.args.exit_after:
+                argv += ["--exit-after"]
+                if self.run_dir:
+                    argv += ["--result-json", str(self.run_dir / "result.json")]
+            log_path = self.run_dir / f"{name}.log" if self.run_dir else None
+            child = Child(name, argv, self.child_env(), log_path)
+            child.start()
+            self.children.append(child)
+
+    def watch(self) -> int:
+        """Until Ctrl-C, or the sim exits with --exit-after: its status is ours."""
+        while not self.shutdown.requested:
+            for c in self.children:
+                code = c.proc.poll() if c.proc else None
+                if code is None:
+                    continue
+                c.exit_codes.append(code)
+                if c.name == "sim" and self.args.exit_after:
+                    return code
+                log.error("%s exited with status %d", c.name, code)
+                if self.args.restart:
+                    time.sleep(RESTART_DELAY_S)
+                    c.restarts += 1
+                    c.start()
+                else:
+                    c.proc = None
+            self.shutdown.wait(0.2)
+        return 0
+
+    def stop_all(self) -> None:
+        live = [c for c in self.children if c.proc and c.proc.poll() is None]
+        for c in live:
+            c.proc.send_signal(signal.SIGTERM)  # type: ignore[union-attr]
+        end = time.monotonic() + STOP_GRACE_S
+        for c in live:
+            try:
+                c.proc.wait(max(0.1, end - time.monotonic()))  # type: ignore[union-attr]
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop within %.0f s: killing it", c.name, STOP_GRACE_S)
+                c.proc.kill()  # type: ignore[union-attr]
+                c.proc.wait()  # type: ignore[union-attr]
+        log.info("all services stopped")
+
+
+class Progress:
+    """Prints the flight as it goes: position, speed, planner mode, once a second."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.lock = threading.Lock()
+        self.state: m.VehicleState | None = None
+        self.decision: m.PlannerDecision | None = None
+        self.result: m.EpisodeResult | None = None
+        self._last_print = -1.0
+        bus.subscribe(bus.keys.state, m.VehicleState, self._on_state)
+        bus.subscribe(bus.keys.decision, m.PlannerDecision,
+                      lambda d, t: setattr(self, "decision", d))
+        bus.subscribe(SimKeys.episode_result, m.EpisodeResult,
+                      lambda r, t: setattr(self, "result", r))
+
+    def _on_state(self, s: m.VehicleState, _t: int) -> None:
+        self.state = s
+        t = s.stamp_ns / 1e9
+        if t - self._last_print >= 1.0:
+            self._last_print = t
+            d = self.decision
+            v = (s.velocity_enu_m_s[0] ** 2 + s.velocity_enu_m_s[1] ** 2) ** 0.5
+            print(f"  t={t:5.1f} s  x={s.position_enu_m[0]:6.1f}  y={s.position_enu_m[1]:6.1f}"
+                  f"  speed={v:4.1f} m/s  planner: {d.mode if d else '-':<8}"
+                  f" {d.sensors if d else ''}", flush=True)
+
+
+def add_up_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
+    p.add_argument("--world", default="forest" if demo else None,
+                   help="pole | forest | forest-dense | bugtrap | town | FILE")
+    p.add_argument("--speed", type=float, default=4.5 if demo else None, help="[m/s]")
+    p.add_argument("--seed", type=int, default=None, help="world seed")
+    p.add_argument("--planner", default="foam", help="foam | paper | lidar-only | ...")
+    p.add_argument("--services", default=",".join(SERVICES),
+                   help=f"which to start (default {','.join(SERVICES)})")
+    p.add_argument("--listen", help=f"the embedded router's endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--restart", action="store_true", help="restart a service that dies")
+    p.add_argument("--realtime", action="store_true", help="the sim paces to the wall clock")
+    p.add_argument("--config", help="TOML configuration for every service")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
+    p.add_argument("--run-dir", help="write logs and results here")
+    p.add_argument("--exit-after", action="store_true", default=demo,
+                   help="stop everything when the sim's episode ends")
+    p.add_argument("--log-level", default="INFO")
+
+
+def add_demo_args(p: argparse.ArgumentParser) -> None:
+    add_up_args(p, demo=True)
+
+
+def _start(args: argparse.Namespace) -> tuple[Launcher, object]:
+    try:
+        launcher = Launcher(args)
+    except ConfigError as exc:
+        raise SystemExit(f"configuration error: {exc}") from None
+    if launcher.run_dir:
+        launcher.run_dir.mkdir(parents=True, exist_ok=True)
+    router = open_session(router_config([launcher.endpoint]))
+    log.info("embedded Zenoh router listening on %s", launcher.endpoint)
+    return launcher, router
+
+
+def run_up(args: argparse.Namespace) -> int:
+    launcher, router = _start(args)
+    code = 0
+    try:
+        launcher.spawn_all()
+        code = launcher.watch()
+    finally:
+        launcher.stop_all()
+        router.close()  # type: ignore[attr-defined]
+    return code
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    args.run_dir = args.run_dir or f"runs/demo-{stamp}"
+    args.exit_after = True
+    launcher, router = _start(args)
+    cfg = launcher.cfg
+    print(f"FOAM demo: {cfg.sim.world} world (seed {cfg.sim.world_seed}) at "
+          f"{cfg.sim.speed_m_s} m/s, planner {args.planner}; services "
+          f"{', '.join(launcher.services)} as processes over Zenoh ({launcher.endpoint}); "
+          f"logs in {launcher.run_dir}", flush=True)
+    watcher = Bus(router, Keys(cfg.vehicle_id), "demo")  # type: ignore[arg-type]
+    progress = Progress(watcher)
+    code = 1
+    try:
+        launcher.spawn_all()
+        code = launcher.watch()
+    finally:
+        launcher.stop_all()
+        watcher.close()
+    return _report(launcher, progress, code)
+
+
+def _report(launcher: Launcher, progress: Progress, code: int) -> int:
+    run_dir = launcher.run_dir
+    assert run_dir is not None
+    result_path = run_dir / "result.json"
+    if not result_path.exists():
+        print(f"FOAM demo: no episode result (exit status {code}); see the logs in {run_dir}")
+        return code or 1
+    record = json.loads(result_path.read_text())
+    r = record["result"]
+    import numpy as np
+
+    from sim.plot import plot_episode  # only now: matplotlib and the worlds
+    from sim.worlds import build_world
+
+    traj = np.array(record["trajectory"])
+    world = build_world(launcher.cfg.sim.world, launcher.cfg.sim.world_seed)
+    coll = r.get("collision_position_enu_m")
+    png = plot_episode(world, traj[:, 1:3], traj[:, 4], run_dir / "trajectory.png",
+                       f"{world.name} seed {world.seed}: {r['outcome']} in "
+                       f"{float(r['time_s']):.1f} s", coll if isinstance(coll, list) else None)
+    summary = {"world": world.name, "seed": world.seed, "speed_m_s": launcher.cfg.sim.speed_m_s,
+               "planner": launcher.args.planner, **r,
+               "real_time_factor": record.get("real_time_factor"),
+               "trajectory_png": str(png)}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    print(f"FOAM demo: {r['outcome'].upper()} in {float(r['time_s']):.1f} s, path "
+          f"{float(r['path_length_m']):.1f} m (ratio {float(r['path_ratio']):.2f}), min "
+          f"clearance {float(r['min_clearance_m']):.2f} m, command latency p50 "
+          f"{float(r['command_latency_ms_p50']):.1f} ms"
+          f"{', hit ' + r['collided_with'] if r.get('collided_with') else ''}")
+    print(f"FOAM demo: picture {png}, summary {run_dir / 'summary.json'}")
+    return 0 if r["outcome"] == "success" else 1

@@ -1,0 +1,81 @@
+"""foam-planner: occupancies + state + goal in; VelocityCommand and PlannerDecision out.
+
+It decides once per new vehicle state, with ``now`` = the state's stamp, so it runs
+on whatever clock the state runs on (wall clock on a vehicle, sim time in lockstep).
+When states stop arriving, the watchdog decides anyway with ``now`` advanced by the
+wall time since the last one: the core then sees a stale state and stops.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from foam_common import messages as m
+from foam_common.bus import Latest
+from foam_common.runtime import NS_PER_S, Transitions
+from foam_common.service import Service, service_main
+from services.planner.core import PlannerCore
+
+WATCHDOG_S = 0.05  # decide at least this often while a goal is active
+
+
+class PlannerService(Service):
+    """Fusion (eq. 3) and local planning."""
+
+    name = "planner"
+    sections = ("planner",)
+
+    def setup(self) -> None:
+        c = self.cfg
+        self.core = PlannerCore(c.planner, c.camera.sectors, math.radians(c.camera.hfov_deg))
+        self.camera: Latest[m.SectorOccupancy] = self.bus.latest(self.keys.camera_occupancy,
+                                                                 m.SectorOccupancy)
+        self.lidar: Latest[m.SectorOccupancy] = self.bus.latest(self.keys.lidar_occupancy,
+                                                                m.SectorOccupancy)
+        self.state: Latest[m.VehicleState] = self.bus.latest(self.keys.state, m.VehicleState)
+        self.goals: Latest[m.Goal] = self.bus.latest(self.keys.goal, m.Goal)
+        self.command_out = self.bus.publisher(self.keys.command)
+        self.decision_out = self.bus.publisher(self.keys.decision)
+        self.sensors = Transitions(self.log, "none")
+        self._state_version = 0
+        self._goal_version = 0
+        self.mode.set("idle")
+
+    def tick(self) -> None:
+        self.state.new.wait(WATCHDOG_S)
+        self.state.new.clear()  # before take(): a state arriving now sets it again
+        goal, gv = self.goals.take()
+        if goal is not None and gv != self._goal_version:
+            self._goal_version = gv
+            self.core.set_goal(goal, self.state.get())
+            self.log.info("goal (%.1f, %.1f) at %.1f m, %.1f m/s", *goal.position_enu_m[:2],
+                          goal.position_enu_m[2], goal.speed_m_s)
+        state, sv = self.state.take()
+        if state is None:
+            return
+        if sv != self._state_version:
+            self._state_version = sv
+            now = state.stamp_ns
+        elif self.core.goal is not None:
+            waited_ns = time.time_ns() - self.state.arrived_ns
+            if waited_ns < self.cfg.planner.state_timeout_s * NS_PER_S:
+                return
+            now = state.stamp_ns + waited_ns  # the state is stale by now: failsafe
+        else:
+            return
+        out = self.core.step(now, state, self.camera.get(), self.lidar.get())
+        d = out.decision
+        self.mode.set(d.mode, d.reason)
+        self.sensors.set(d.sensors, d.reason)
+        if out.command is not None:
+            self.command_out.put(out.command)
+        self.decision_out.put(d)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return service_main(PlannerService, None, None, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,281 @@
+"""foam-sim: the simulator as a service, on the very keys the real drivers use.
+
+It publishes the camera image, the lidar scan and the vehicle state, and flies the
+VelocityCommand it receives. In lockstep (the default) each control tick goes:
+
+1. publish the image and scan due at this tick (stamped with sim time);
+2. wait until each *live* perception service has answered with that stamp;
+3. publish the state; wait until the planner's decision for that stamp arrives;
+4. fly the command that came with it (or keep the last one), step the physics.
+
+Deterministic for a seed and as fast as the machine allows. Zenoh delivers the
+samples of one link in order, which is what makes step 3 see step 2's answers. A
+service that does not answer within ``sim.lockstep_timeout_s`` is logged and
+skipped; a service whose liveliness token is gone is not waited for at all, so a
+dead service cannot hang the sim. In real-time mode the sim paces itself to the
+wall clock and waits for nobody.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from foam_common import messages as m
+from foam_common.keys import SimKeys
+from foam_common.runtime import NS_PER_S
+from foam_common.service import Service, service_main
+from sim.episode import Episode
+from sim.worlds import build_world
+
+IDLE_WAIT_S = 0.1
+GOAL_RETRIES = 100  # ticks of 50 ms for the planner to take the goal at the start
+SERVICE_WAIT_S = 20.0  # at most this long for the services to come up before an episode
+
+
+class Answers:
+    """The newest stamps the services answered with, and a condition to wait on."""
+
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self.camera_ns = -1
+        self.lidar_ns = -1
+        self.decision: m.PlannerDecision | None = None
+        self.command: m.VelocityCommand | None = None
+        self.alive: set[str] = set()
+
+    def wait(self, pred, timeout_s: float) -> bool:
+        with self.cond:
+            return self.cond.wait_for(pred, timeout_s)
+
+    def update(self, **kw) -> None:
+        with self.cond:
+            for k, v in kw.items():
+                setattr(self, k, v)
+            self.cond.notify_all()
+
+
+class SimService(Service):
+    """The pybullet simulator: vehicle, camera, lidar, worlds, episodes."""
+
+    name = "sim"
+    sections = ("sim",)
+
+    def setup(self) -> None:
+        k = self.keys
+        self.answers = a = Answers()
+        self.image_out = self.bus.publisher(k.image)
+        self.scan_out = self.bus.publisher(k.scan)
+        self.state_out = self.bus.publisher(k.state)
+        self.goal_out = self.bus.publisher(k.goal)
+        self.clock_out = self.bus.publisher(SimKeys.clock)
+        self.result_out = self.bus.publisher(SimKeys.episode_result)
+        self.bus.subscribe(k.camera_occupancy, m.SectorOccupancy,
+                           lambda o, t: a.update(camera_ns=max(a.camera_ns, o.stamp_ns)))
+        self.bus.subscribe(k.lidar_occupancy, m.SectorOccupancy,
+                           lambda o, t: a.update(lidar_ns=max(a.lidar_ns, o.stamp_ns)))
+        self.bus.subscribe(k.decision, m.PlannerDecision, lambda d, t: a.update(decision=d))
+        self.bus.subscribe(k.command, m.VelocityCommand, lambda c, t: a.update(command=c))
+        self.controls: list[m.EpisodeControl] = []
+        self.bus.subscribe(SimKeys.episode_control, m.EpisodeControl,
+                           lambda c, t: self.controls.append(c))
+
+        def on_health(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            with a.cond:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    a.alive.add(name)
+                else:
+                    a.alive.discard(name)
+                a.cond.notify_all()
+
+        self._liveliness = self.bus.session.liveliness().declare_subscriber(
+            k.health_all, on_health, history=True)
+        self.episode: Episode | None = None
+        self.episodes_done = 0
+        self.results: list[dict] = []
+        args = self.args
+        self.max_episodes = getattr(args, "episodes", 1) if args else 1
+        self.exit_after = bool(getattr(args, "exit_after", False)) if args else False
+        self.start_episode(self.cfg.sim.world, self.cfg.sim.world_seed, self.cfg.sim.speed_m_s)
+
+    # ------------------------------------------------------------ episodes
+
+    def start_episode(self, world_name: str, seed: int, speed: float) -> None:
+        if self.episode is not None:
+            self.episode.close()
+        world = build_world(world_name, seed)
+        self.episode = Episode(world, self.cfg.sim, speed_m_s=speed)
+        self.log.info("episode: world %s seed %d, %.1f m/s, renderer %s", world.name, seed,
+                      speed, self.episode.scene.renderer_name)
+        self._goal_sent = False
+        self._wall0 = time.monotonic()
+        self.mode.set("waiting", "for the services")
+
+    def _wait_for_services(self) -> bool:
+        """Before the first tick: the planner must be up (perception is optional)."""
+        a = self.answers
+        ok = a.wait(lambda: "planner" in a.alive, SERVICE_WAIT_S)
+        if not ok:
+            self.log.warning("no planner after %.0f s; flying without one", SERVICE_WAIT_S)
+        a.wait(lambda: {"camera", "lidar"} <= a.alive, 2.0)  # a short grace for perception
+        self.log.info("services alive: %s", ", ".join(sorted(a.alive)) or "none")
+        return ok
+
+    def _handle_controls(self) -> None:
+        while self.controls:
+            c = self.controls.pop(0)
+            if c.command == "stop" and self.episode is not None:
+                self.episode.stop()
+                self._finish()
+            elif c.command == "reset":
+                self.start_episode(c.world, c.world_seed, c.speed_m_s)
+
+    # ------------------------------------------------------------ the tick
+
+    def tick(self) -> None:
+        self._handle_controls()
+        ep = self.episode
+        if ep is None or ep.outcome:
+            self.shutdown.wait(IDLE_WAIT_S)
+            return
+        lockstep = self.cfg.sim.lockstep
+        if not self._goal_sent:
+            self._wait_for_services()
+            self._goal_sent = True
+            self.goal_out.put(ep.goal())
+            self.mode.set("flying")
+        timeout = self.cfg.sim.lockstep_timeout_s
+        a = self.answers
+        image, scan = ep.sensors()
+        t_wall = time.perf_counter()  # latency: from the sensor data out to the command in
+        if image is not None:
+            self.image_out.put(image)
+        if scan is not None:
+            self.scan_out.put(scan)
+        t = ep.time_ns
+        if lockstep:
+            need_cam = image is not None and "camera" in a.alive
+            need_lidar = scan is not None and "lidar" in a.alive
+            if not a.wait(lambda: (not need_cam or a.camera_ns >= t or "camera" not in a.alive)
+                          and (not need_lidar or a.lidar_ns >= t or "lidar" not in a.alive),
+                          timeout):
+                self.counters.add("perception_timeouts")
+                self.log.warning("tick %d: perception silent for %.1f s", ep.tick, timeout)
+        state = ep.state()
+        command = self._exchange_state(state, lockstep, timeout)
+        latency_ms = (time.perf_counter() - t_wall) * 1e3
+        ep.apply(command, latency_ms if command is not None else None)
+        self.clock_out.put(m.SimClock(t, ep.tick, ep.tick, _rtf(t, self._wall0)))
+        if ep.advance():
+            self._finish()
+        elif not lockstep:  # real time: pace to the wall clock
+            ahead = ep.time_ns / NS_PER_S - (time.monotonic() - self._wall0)
+            if ahead > 0:
+                self.shutdown.wait(ahead)
+
+    def _exchange_state(self, state: m.VehicleState, lockstep: bool, timeout: float
+                        ) -> m.VelocityCommand | None:
+        """Publish the state; in lockstep, wait for the planner's answer to it."""
+        a = self.answers
+        t = state.stamp_ns
+        ep = self.episode
+        assert ep is not None
+        for attempt in range(GOAL_RETRIES if ep.tick == 0 else 1):
+            self.state_out.put(state)
+            if not lockstep or "planner" not in a.alive:
+                break
+            answered = a.wait(lambda: a.decision is not None and a.decision.stamp_ns >= t,
+                              timeout if attempt == 0 else 0.05)
+            if not answered:
+                self.counters.add("planner_timeouts")
+                self.log.warning("tick %d: no decision within %.1f s", ep.tick, timeout)
+                break
+            if a.decision is not None and a.decision.mode != "idle":
+                break
+            self.goal_out.put(ep.goal(attempt + 1))  # the planner missed the goal: again
+        cmd = a.command
+        if cmd is None:
+            return None
+        if lockstep:
+            return cmd if cmd.stamp_ns == t else None
+        return cmd if cmd.stamp_ns > (ep.last_command.stamp_ns if ep.last_command else -1) \
+            else None
+
+    def _finish(self) -> None:
+        ep = self.episode
+        assert ep is not None
+        result = ep.result()
+        self.result_out.put(result)
+        self.episodes_done += 1
+        rtf = _rtf(ep.time_ns, self._wall0)
+        self.log.info("episode over: %s in %.1f s (path ratio %.2f, min clearance %.2f m, "
+                      "real-time factor %.2f)%s", result.outcome, result.time_s,
+                      result.path_ratio, result.min_clearance_m, rtf,
+                      f", hit {result.collided_with}" if result.collided_with else "")
+        self.mode.set(result.outcome)
+        out = getattr(self.args, "result_json", None) if self.args else None
+        record = {"result": {k: v for k, v in result.__dict__.items()},
+                  "trajectory": [[s.t_s, s.x_m, s.y_m, s.z_m, s.speed_m_s, s.yaw_rad]
+                                 for s in ep.trace.samples],
+                  "world": ep.world.name, "world_seed": ep.world.seed, "real_time_factor": rtf}
+        self.results.append(record)
+        if out:
+            Path(out).parent.mkdir(parents=True, exist_ok=True)
+            Path(out).write_text(json.dumps(record, default=str))
+        if self.exit_after and self.episodes_done >= self.max_episodes:
+            self.exit_code = 0 if result.outcome == "success" else 1
+            self.shutdown.set()
+
+    def close(self) -> None:
+        self._liveliness.undeclare()
+        if self.episode is not None:
+            self.episode.close()
+
+    def run(self) -> int:
+        self.exit_code = 0
+        super().run()
+        return self.exit_code
+
+
+def _rtf(sim_ns: int, wall0: float) -> float:
+    wall = time.monotonic() - wall0
+    return min(sim_ns / NS_PER_S / wall, 1e6) if wall > 0 else 0.0
+
+
+def add_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--world", help="pole | forest | forest-dense | bugtrap | town | FILE")
+    p.add_argument("--seed", type=int, help="world seed")
+    p.add_argument("--speed", type=float, help="mission speed [m/s]")
+    p.add_argument("--realtime", action="store_true", help="pace to the wall clock")
+    p.add_argument("--exit-after", action="store_true",
+                   help="exit after the episode(s): status 0 on success")
+    p.add_argument("--episodes", type=int, default=1, help="with --exit-after")
+    p.add_argument("--result-json", metavar="PATH", help="write the result and trajectory")
+
+
+def overrides(args: argparse.Namespace) -> list[str]:
+    out = []
+    if args.world:
+        out.append(f"sim.world={args.world}")
+    if args.seed is not None:
+        out.append(f"sim.world_seed={args.seed}")
+    if args.speed is not None:
+        out.append(f"sim.speed_m_s={args.speed}")
+    if args.realtime:
+        out.append("sim.lockstep=false")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    return service_main(SimService, add_args, overrides, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
