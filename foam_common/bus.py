@@ -245,6 +245,11 @@ class Publisher:
     def put_raw(self, payload: bytes) -> None:
         self._pub.put(payload)
 
+    @property
+    def has_subscribers(self) -> bool:
+        """Whether Zenoh knows a matching subscriber (a client drops puts until it does)."""
+        return bool(self._pub.matching_status.matching)
+
 
 def query_status(session: zenoh.Session, keys: Keys, timeout_s: float = 2.0) -> list[dict]:
     """Every live service's status (its reply to the status query)."""

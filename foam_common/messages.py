@@ -191,6 +191,7 @@ class PlannerDecision(_Message):
     speed_cap_m_s: float = spec(lo=0.0, hi=50.0)
     distance_to_goal_m: float = spec(lo=0.0, inf=True)
     reason: str = spec(max_len=200)
+    commanded: bool = spec()  # a VelocityCommand went out with this decision
 
 
 @dataclass(frozen=True, eq=False)

@@ -31,8 +31,9 @@ class Pipeline:
         self.decisions: list = []
 
     def run(self, episode: Episode, keep_decisions: bool = False) -> EpisodeResult:
-        prev_state = episode.state()
-        self.planner.set_goal(episode.goal(), prev_state)
+        # at tick 0 perception has no state yet, exactly as the services have none
+        prev_state = None
+        self.planner.set_goal(episode.goal(), None)
         while True:
             t0 = time.perf_counter()
             image, scan = episode.sensors()

@@ -124,6 +124,12 @@ class SimService(Service):
         if not ok:
             self.log.warning("no planner after %.0f s; flying without one", SERVICE_WAIT_S)
         a.wait(lambda: {"camera", "lidar"} <= a.alive, 2.0)  # a short grace for perception
+        # a live token does not mean our puts reach the service yet: wait for the routes
+        routes = {"camera": self.image_out, "lidar": self.scan_out, "planner": self.state_out}
+        end = time.monotonic() + SERVICE_WAIT_S
+        while time.monotonic() < end and not all(
+                pub.has_subscribers for name, pub in routes.items() if name in a.alive):
+            time.sleep(0.02)
         self.log.info("services alive: %s", ", ".join(sorted(a.alive)) or "none")
         return ok
 
@@ -199,11 +205,19 @@ class SimService(Service):
             if a.decision is not None and a.decision.mode != "idle":
                 break
             self.goal_out.put(ep.goal(attempt + 1))  # the planner missed the goal: again
+        if lockstep:
+            # the command and the decision travel on two keys, in no guaranteed order
+            d = a.decision
+            if d is None or d.stamp_ns != t or not d.commanded:
+                return None
+            if not a.wait(lambda: a.command is not None and a.command.stamp_ns >= t, timeout):
+                self.counters.add("commands_missed")
+                self.log.warning("tick %d: decision without its command", ep.tick)
+            cmd = a.command
+            return cmd if cmd is not None and cmd.stamp_ns == t else None
         cmd = a.command
         if cmd is None:
             return None
-        if lockstep:
-            return cmd if cmd.stamp_ns == t else None
         return cmd if cmd.stamp_ns > (ep.last_command.stamp_ns if ep.last_command else -1) \
             else None
 

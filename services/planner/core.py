@@ -364,5 +364,5 @@ class PlannerCore:
             blocked=tuple(bool(b) for b in blocked), chosen_sector=chosen,
             desired_sector=desired, mode=mode, sensors=sensors,
             speed_cap_m_s=float(min(max(cap, 0.0), 50.0)), distance_to_goal_m=dist,
-            reason=reason[:200])
+            reason=reason[:200], commanded=cmd is not None)
         return PlanOutput(cmd, decision)

@@ -26,7 +26,7 @@ SAMPLES = [
                    "OFFBOARD"),
     m.VelocityCommand(9, 10, 8, 4.5, 0.3, 0.3, 2.0, False),
     m.PlannerDecision(11, 12, 10, (0.1, 0.8, 0.1), (False, True, False), 0, 1, "avoid", "fused",
-                      4.5, 12.0, "avoiding"),
+                      4.5, 12.0, "avoiding", True),
     m.Goal(13, 14, (40.0, 0.0, 2.0), 4.5, 1.0, None),
     m.Goal(13, 14, (40.0, 0.0, 2.0), 4.5, 1.0, (0.0, 0.0, 2.0)),
     m.SimClock(15, 16, 17, 2.5),

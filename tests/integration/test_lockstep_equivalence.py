@@ -1,0 +1,36 @@
+"""The same cores in one process or as services give the same trajectory in lockstep."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from foam_common.config import load_config
+from sim.episode import Episode
+from sim.inproc import Pipeline
+from sim.worlds import build_world
+from tests.integration.procs import Procs, run_sim
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+@pytest.mark.parametrize("world, seed", [("pole", 0), ("forest", 2)])
+def test_services_and_inproc_fly_the_same_trajectory(router_endpoint, tmp_path, world, seed):
+    overrides = ["sim.t_max_s=20"]
+    with Procs(router_endpoint, tmp_path, overrides) as procs:
+        for name in ("camera", "lidar", "planner"):
+            procs.start(name)
+        record = run_sim(procs, world, seed, tmp_path / "result.json")
+    services_traj = np.array(record["trajectory"])
+
+    cfg = load_config(overrides=[*overrides, f"sim.world={world}", f"sim.world_seed={seed}"],
+                      env={})
+    ep = Episode(build_world(world, seed), cfg.sim)
+    result = Pipeline(cfg).run(ep)
+    inproc_traj = np.array([[s.t_s, s.x_m, s.y_m, s.z_m, s.speed_m_s, s.yaw_rad]
+                            for s in ep.trace.samples])
+    ep.close()
+
+    assert record["result"]["outcome"] == result.outcome
+    assert services_traj.shape == inproc_traj.shape
+    np.testing.assert_allclose(services_traj, inproc_traj, atol=1e-6)
