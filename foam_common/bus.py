@@ -160,6 +160,7 @@ class Bus:
         self.session, self.keys, self.service = session, keys, service
         self.counters = counters or Counters()
         self._decls: list[Any] = []
+        self.publishers: list[Publisher] = []
         self._rlog = RateLimitedLog(logging.getLogger(f"foam.{service}"))
         self._closed = False
 
@@ -172,7 +173,8 @@ class Bus:
         pub = self.session.declare_publisher(
             key, congestion_control=zenoh.CongestionControl.DROP, express=express)
         self._decls.append(pub)
-        return Publisher(pub, self.counters)
+        self.publishers.append(Publisher(pub, self.counters))
+        return self.publishers[-1]
 
     # subscribing
     def subscribe(self, key: str, cls: type[T], on_message: Callable[[T, int], None]) -> None:
@@ -209,7 +211,9 @@ class Bus:
 
         def on_query(query: zenoh.Query) -> None:
             body = {"service": self.service, "vehicle_id": self.keys.vid,
-                    "counters": self.counters.snapshot(), **status()}
+                    "counters": self.counters.snapshot(),
+                    "outputs_matched": all(p.has_subscribers for p in self.publishers),
+                    **status()}
             query.reply(self.keys.status(self.service), json.dumps(body, default=str).encode())
 
         self._decls.append(self.session.declare_queryable(self.keys.status(self.service),

@@ -27,6 +27,7 @@ from pathlib import Path
 import zenoh
 
 from foam_common import messages as m
+from foam_common.bus import query_status
 from foam_common.keys import SimKeys
 from foam_common.runtime import NS_PER_S
 from foam_common.service import Service, service_main
@@ -130,6 +131,12 @@ class SimService(Service):
         while time.monotonic() < end and not all(
                 pub.has_subscribers for name, pub in routes.items() if name in a.alive):
             time.sleep(0.02)
+        # ... and that the services' answers reach us (their puts are filtered the same way)
+        while time.monotonic() < end:
+            status = {s["service"]: s for s in query_status(self.bus.session, self.keys, 1.0)}
+            if all(status.get(n, {}).get("outputs_matched") for n in routes if n in a.alive):
+                break
+            time.sleep(0.05)
         self.log.info("services alive: %s", ", ".join(sorted(a.alive)) or "none")
         return ok
 
