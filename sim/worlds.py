@@ -68,6 +68,7 @@ class World:
     boxes: tuple[Box, ...] = ()
     bounds_m: tuple[float, float, float, float] = (-10.0, -10.0, 50.0, 10.0)
     extra: dict[str, Any] = field(default_factory=dict)
+    _cache: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def clearance_m(self, x: float, y: float) -> float:
         """Distance from (x, y) to the nearest obstacle surface (negative inside)."""
@@ -82,10 +83,10 @@ class World:
 
     @property
     def _cyl_array(self) -> np.ndarray:
-        arr = self.extra.get("_cyl")
+        arr = self._cache.get("cyl")
         if arr is None:
             arr = np.array([[c.x_m, c.y_m, c.radius_m] for c in self.cylinders])
-            self.extra["_cyl"] = arr
+            self._cache["cyl"] = arr
         return arr
 
     @property
