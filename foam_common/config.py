@@ -104,7 +104,7 @@ class LidarConfig:
     mount_height_m: float = opt(0.0, "lidar height above the state's position", lo=-2.0, hi=2.0)
     ground_margin_m: float = opt(0.3, "a return this close above the ground is the ground",
                                  lo=0.0, hi=5.0)
-    corridor_half_width_m: float = opt(0.5, "half-width of the corridor for free_distance",
+    corridor_half_width_m: float = opt(0.7, "half-width of the corridor for free_distance",
                                        lo=0.0, hi=10.0)
     source: str = opt("zenoh", "zenoh | serial:/dev/ttyUSB0")
 
@@ -133,6 +133,9 @@ class PlannerConfig:
     max_decel_m_s2: float = opt(4.0, "braking the speed scaling may assume", lo=0.1, hi=30.0)
     reaction_time_s: float = opt(0.25, "latency + controller lag allowed for when braking",
                                  lo=0.0, hi=5.0)
+    velocity_tau_s: float = opt(0.55, "the autopilot's velocity loop time constant (PX4: "
+                                "1 / MPC_XY_VEL_P_ACC); 0 = constant deceleration only",
+                                lo=0.0, hi=5.0)
     stop_when_blocked: bool | None = opt(None, "stop and turn when no sector is free")
     unknown_as_occupied: bool | None = opt(None, "camera 'unknown' sectors count as occupied")
     escape: bool | None = opt(None, "escape traps by following the free side (auto: foam)")

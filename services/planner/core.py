@@ -88,14 +88,19 @@ def paper_yaw_rad(yaw_now_rad: float, chosen: int, m: int, step_rad: float) -> f
     return yaw_now_rad - step_rad * (chosen - median_index(m))
 
 
-def stopping_speed_m_s(free_m: np.ndarray, decel_m_s2: float, reaction_s: float) -> np.ndarray:
+def stopping_speed_m_s(free_m: np.ndarray, decel_m_s2: float, reaction_s: float,
+                       velocity_tau_s: float = 0.0) -> np.ndarray:
     """Highest speed from which the vehicle stops within ``free_m - buffer``.
 
-    Solves ``v * t_r + v^2 / (2 a) = d`` for v.
+    Two models of the braking, and the more cautious wins: a constant deceleration,
+    ``v t_r + v^2 / (2 a) = d``, and the exponential decay of an autopilot's velocity
+    P-loop with time constant ``tau`` (PX4: 1 / MPC_XY_VEL_P_ACC), ``v (t_r + tau) = d``.
     """
     d = np.maximum(np.asarray(free_m, dtype=np.float64) - BRAKE_BUFFER_M, 0.0)
     with np.errstate(invalid="ignore"):
         v = decel_m_s2 * (-reaction_s + np.sqrt(reaction_s**2 + 2 * d / decel_m_s2))
+        if velocity_tau_s > 0:
+            v = np.minimum(v, d / (reaction_s + velocity_tau_s))
     return np.where(np.isinf(d), np.inf, v)
 
 
@@ -159,7 +164,7 @@ class PlannerCore:
         self.goal: Goal | None = None
         self._start = np.zeros(2)
         self._seq = 0
-        self._prev_sector: int | None = None
+        self._prev_course: float | None = None  # world course of the last choice
         self._failsafe_sent = False
         self._progress: list[tuple[int, float]] = []
         self._escape_side = 0  # +1 left, -1 right, 0 off
@@ -176,7 +181,7 @@ class PlannerCore:
             self._start = np.array(state.position_enu_m[:2])
         else:
             self._start = np.array(goal.position_enu_m[:2])
-        self._prev_sector = None
+        self._prev_course = None
         self._progress.clear()
         self._escape_side = 0
         self._failsafe_sent = False
@@ -257,7 +262,8 @@ class PlannerCore:
         heading[desired] = float(np.clip(desired_bearing, -half, half))
 
         free = np.asarray(lidar.free_distance_m) if lidar is not None else np.full(m, np.inf)
-        v_allowed = stopping_speed_m_s(free, cfg.max_decel_m_s2, cfg.reaction_time_s)
+        v_allowed = stopping_speed_m_s(free, cfg.max_decel_m_s2, cfg.reaction_time_s,
+                                       cfg.velocity_tau_s)
         blocked = blind.copy()
         if self.clearance and lidar is not None:
             blocked |= (free < BLOCKED_FREE_M) | (v_allowed < 0.2 * min(cap, cruise))
@@ -265,12 +271,21 @@ class PlannerCore:
         cost = p + K_GOAL * np.abs(heading - desired_bearing) / self.hfov
         if self.speed_scaling:
             cost += K_SPEED * (1.0 - np.minimum(v_sector, cap) / max(cap, 1e-6))
-        if self.hysteresis and self._prev_sector is not None and not blocked[self._prev_sector]:
-            cost[self._prev_sector] -= cfg.hysteresis_cost
+        # hysteresis holds the previous *world* course: the sector index is body-relative,
+        # and keeping an index while the nose turns would keep turning the vehicle
+        if self.hysteresis and self._prev_course is not None:
+            rel = wrap_angle(self._prev_course - yaw)
+            kept = int(sector_of_bearing(rel, m, self.hfov))
+            if kept >= 0 and not blocked[kept]:
+                heading[kept] = rel
+                cost[kept] = p[kept] + K_GOAL * abs(rel - desired_bearing) / self.hfov \
+                    - cfg.hysteresis_cost
+                if self.speed_scaling:
+                    cost[kept] += K_SPEED * (1.0 - min(v_sector[kept], cap) / max(cap, 1e-6))
 
         if blocked.all():
             if self.stop_when_blocked:
-                self._prev_sector = None
+                self._prev_course = None
                 left = float(np.mean(np.minimum(free[: m // 2], 20.0)))
                 right = float(np.mean(np.minimum(free[m // 2 + 1:], 20.0)))
                 turn = STOP_TURN_RAD if left >= right else -STOP_TURN_RAD
@@ -281,13 +296,15 @@ class PlannerCore:
             blocked = np.zeros(m, bool)
         cost[blocked] = np.inf
         chosen = int(np.argmin(cost))
-        self._prev_sector = chosen
         bearing = float(heading[chosen])
+        self._prev_course = yaw + bearing
         speed = float(v_sector[chosen])
         if self.speed_scaling:
             turn_factor = max(TURN_SLOWDOWN_MIN, math.cos(min(abs(bearing), math.pi / 2)))
             speed *= turn_factor
         speed = float(min(speed, cap))
+        if self.speed_scaling and lidar is not None:
+            speed = min(speed, self._momentum_cap(state, v_allowed))
         yaw_cmd = yaw + bearing
         mode = "cruise" if chosen == desired and not self._escape_side else "avoid"
         reason = "escape" if self._escape_side else ("on course" if mode == "cruise"
@@ -295,6 +312,19 @@ class PlannerCore:
         cmd = self._command(now_ns, source_ns, speed, yaw_cmd, yaw_cmd, altitude)
         return self._output(now_ns, cmd, mode, sensors, reason, source_ns, p=p, blocked=blocked,
                             chosen=chosen, desired=desired, cap=speed, dist=dist)
+
+    def _momentum_cap(self, state: VehicleState, v_allowed: np.ndarray) -> float:
+        """A braking reflex: momentum still carries the vehicle along its current velocity,
+        whatever the new command says, so the speed must also be safe in *that* sector."""
+        vx, vy = state.velocity_enu_m_s[:2]
+        moving = math.hypot(vx, vy)
+        if moving < 0.5:
+            return math.inf
+        bearing = wrap_angle(math.atan2(vy, vx) - state.yaw_rad)
+        if abs(bearing) > self.hfov / 2:
+            return math.inf  # not seen in the sectors: the turn brings it into view
+        j = int(sector_of_bearing(bearing, self.m, self.hfov))
+        return float(v_allowed[j])
 
     def _escape_bearing(self, now_ns: int, dist: float, desired: float,
                         lidar: SectorOccupancy | None, goal_bearing: float) -> float:

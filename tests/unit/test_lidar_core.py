@@ -78,7 +78,7 @@ def test_free_distance_sees_a_pole_beside_the_corridor():
     r = empty_ranges()
     b = math.degrees(math.atan2(-0.3, 5.0))
     r[beam(b)] = math.hypot(5.0, 0.3)
-    occ = core().process(scan(r))
+    occ = core("lidar.corridor_half_width_m=0.5").process(scan(r))
     expected = 5.0 - math.sqrt(0.5**2 - 0.3**2)
     assert occ.free_distance_m[4] == pytest.approx(expected, abs=0.02)
     # sectors pointing well away from it are clear

@@ -1,0 +1,71 @@
+"""``foam sim``: one episode, against the running services or with the cores in-process."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from foam_common.bus import add_session_args, config_from_args, exit_on_config_error
+from foam_common.config import planner_preset
+
+
+def add_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--world", default="pole", help="pole | forest | forest-dense | bugtrap | "
+                                                   "town | FILE")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--speed", type=float, default=None, help="[m/s]")
+    p.add_argument("--plot", metavar="OUT.png", help="write the top-down picture here")
+    p.add_argument("--inproc", action="store_true",
+                   help="run the cores in this process (no services, no Zenoh)")
+    p.add_argument("--planner", default=None, help="with --inproc: foam | paper | ...")
+    add_session_args(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    extra = [f"sim.world={args.world}", f"sim.world_seed={args.seed}"]
+    if args.speed is not None:
+        extra.append(f"sim.speed_m_s={args.speed}")
+    if args.planner:
+        extra += list(planner_preset(args.planner))
+    cfg = exit_on_config_error(lambda: config_from_args(args, extra))
+    if args.inproc:
+        from sim.episode import Episode
+        from sim.inproc import Pipeline
+        from sim.worlds import build_world
+
+        ep = Episode(build_world(cfg.sim.world, cfg.sim.world_seed), cfg.sim)
+        try:
+            result = Pipeline(cfg).run(ep)
+            traj = np.array([[s.t_s, s.x_m, s.y_m, s.z_m, s.speed_m_s, s.yaw_rad]
+                             for s in ep.trace.samples])
+        finally:
+            ep.close()
+        r = result.__dict__
+    else:
+        from sim.service import SimService
+
+        out = Path(tempfile.mkdtemp(prefix="foam-sim-")) / "result.json"
+        args.exit_after, args.episodes, args.result_json = True, 1, str(out)
+        SimService(cfg, args).run()
+        if not out.exists():
+            raise SystemExit("foam sim: the episode did not finish")
+        record = json.loads(out.read_text())
+        r, traj = record["result"], np.array(record["trajectory"])
+    print(f"{cfg.sim.world} seed {cfg.sim.world_seed}: {r['outcome']} in "
+          f"{float(r['time_s']):.1f} s, path ratio {float(r['path_ratio']):.2f}, min clearance "
+          f"{float(r['min_clearance_m']):.2f} m"
+          f"{', hit ' + r['collided_with'] if r.get('collided_with') else ''}")
+    if args.plot:
+        from sim.plot import plot_episode
+        from sim.worlds import build_world
+
+        coll = r.get("collision_position_enu_m")
+        plot_episode(build_world(cfg.sim.world, cfg.sim.world_seed), traj[:, 1:3], traj[:, 4],
+                     args.plot, f"{cfg.sim.world} seed {cfg.sim.world_seed}: {r['outcome']}",
+                     list(coll) if coll else None)
+        print(f"picture: {args.plot}")
+    return 0 if r["outcome"] == "success" else 1
