@@ -131,7 +131,7 @@ class PlannerConfig:
     vehicle_radius_m: float = opt(0.3, "collision radius of the vehicle", lo=0.0, hi=5.0)
     speed_scaling: bool | None = opt(None, "slow down to stop within free space (auto: foam)")
     max_decel_m_s2: float = opt(4.0, "braking the speed scaling may assume", lo=0.1, hi=30.0)
-    reaction_time_s: float = opt(0.25, "latency + controller lag allowed for when braking",
+    reaction_time_s: float = opt(0.5, "latency + controller lag allowed for when braking",
                                  lo=0.0, hi=5.0)
     velocity_tau_s: float = opt(0.55, "the autopilot's velocity loop time constant (PX4: "
                                 "1 / MPC_XY_VEL_P_ACC); 0 = constant deceleration only",

@@ -59,7 +59,8 @@ class Trace:
 
 class Episode:
     def __init__(self, world: World, cfg: SimConfig, speed_m_s: float | None = None,
-                 params: VehicleParams | None = None, use_egl: bool = True) -> None:
+                 params: VehicleParams | None = None, use_egl: bool = True,
+                 camera: bool = True, lidar: bool = True) -> None:
         if cfg.physics_hz % cfg.control_hz:
             raise ValueError(f"sim.physics_hz = {cfg.physics_hz} must be a multiple of "
                              f"sim.control_hz = {cfg.control_hz}")
@@ -84,6 +85,7 @@ class Episode:
         self.lidar = Lidar(self.scene, cfg.lidar_beams, cfg.lidar_range_m, cfg.lidar_noise_m,
                            cfg.lidar_dropout, np.random.default_rng(rng.integers(2**31)),
                            self.params.radius_m + 0.02)
+        self.camera_on, self.lidar_on = camera, lidar
         self.tick = 0
         self.time_ns = 0
         self.control_ns = NS_PER_S // cfg.control_hz
@@ -103,13 +105,13 @@ class Episode:
         """The camera frame and lidar turn due at this tick (None when not due)."""
         image = scan = None
         self._seq += 1
-        if self.time_ns >= self._next_camera_ns:
+        if self.camera_on and self.time_ns >= self._next_camera_ns:
             self._next_camera_ns += int(NS_PER_S / self.cfg.camera_hz)
             frame = self.camera.render(self.quad)
             image = Image(stamp_ns=self.time_ns, seq=self._seq, width_px=frame.shape[1],
                           height_px=frame.shape[0], encoding="mono8", data=frame.tobytes(),
                           hfov_rad=self.hfov)
-        if self.time_ns >= self._next_lidar_ns:
+        if self.lidar_on and self.time_ns >= self._next_lidar_ns:
             self._next_lidar_ns += int(NS_PER_S / self.cfg.lidar_hz)
             ranges = self.lidar.scan(self.quad)
             scan = LidarScan(stamp_ns=self.time_ns, seq=self._seq,

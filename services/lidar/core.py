@@ -14,9 +14,10 @@ are body-frame bearings, counter-clockwise from the nose (left positive), and se
 is the leftmost. The RPLIDAR's clockwise angles are converted by its driver.
 
 Beyond eq. 2 the core also reports, per sector, the nearest return and the
-``free_distance_m`` along the sector's centre line: how far a disc of radius
-``corridor_half_width_m`` can travel before it touches any return of the whole 360 deg
-scan. The planner's clearance margin and speed scaling use it.
+``free_distance_m``: how far a disc of radius ``corridor_half_width_m`` can travel
+along *any* heading inside the sector (the minimum over rays across its span) before it
+touches any return of the whole 360 deg scan. The planner's clearance margin and
+speed scaling use it.
 
 Ground filter (``filter_ground``): the lidar is body-mounted, so when the vehicle
 pitches or rolls its beams slope and can hit the ground. Given roll, pitch and height
@@ -32,7 +33,9 @@ import numpy as np
 
 from foam_common.config import LidarConfig, resolve_switch
 from foam_common.messages import LidarScan, SectorOccupancy, VehicleState
-from foam_common.sectors import centre_bearings_rad, sector_of_bearing, wrap_angle
+from foam_common.sectors import sector_of_bearing, wrap_angle
+
+FREE_RANGE_M = 30.0  # beyond this a corridor counts as free (+inf): 3x d_max
 
 
 class LidarCore:
@@ -44,8 +47,12 @@ class LidarCore:
         self.filter_ground = resolve_switch(cfg.filter_ground, "foam")
         self._geometry_key: tuple | None = None
         self._seq = 0
-        centres = centre_bearings_rad(self.m, self.hfov)
-        self._dir = np.stack([np.cos(centres), np.sin(centres)], axis=1)  # (M, 2)
+        # free distance holds for *any* heading inside a sector: rays along every sector's
+        # edges and centre (2M + 1, neighbours share an edge). Corridors of neighbouring
+        # rays overlap out to 2 * half-width / sin(half a sector) (16 m for 9 sectors of a
+        # 90 deg FOV at 0.7 m), beyond which braking never limits the speed anyway.
+        rays = self.hfov / 2 - np.arange(2 * self.m + 1) * (self.hfov / (2 * self.m))
+        self._dir = np.stack([np.cos(rays), np.sin(rays)], axis=1)  # (2M + 1, 2)
 
     def _geometry(self, scan: LidarScan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-beam cos, sin and sector index, cached while the scan layout is unchanged."""
@@ -95,7 +102,11 @@ class LidarCore:
             np.minimum.at(nearest, sector[use], r[use])
         beams = np.bincount(sector[in_fov], minlength=m)[:m]
 
-        free = self._free_distance(r[valid] * cos_a[valid], r[valid] * sin_a[valid])
+        # only returns that a forward corridor can meet: ahead of the tail, within range
+        near = valid & (r < FREE_RANGE_M)
+        px, py = r[near] * cos_a[near], r[near] * sin_a[near]
+        ahead = px > -cfg.corridor_half_width_m
+        free = self._free_distance(px[ahead], py[ahead])
         self._seq += 1
         return SectorOccupancy(
             stamp_ns=scan.stamp_ns, seq=self._seq, source="lidar", hfov_rad=self.hfov,
@@ -114,8 +125,9 @@ class LidarCore:
         lateral = np.abs(self._dir[:, :1] * py - self._dir[:, 1:] * px)
         hits = (lateral < hw) & (along > -hw)
         contact = along - np.sqrt(np.maximum(hw * hw - lateral * lateral, 0.0))
-        contact = np.where(hits, contact, np.inf)
-        return np.maximum(contact.min(axis=1), 0.0)
+        per_ray = np.where(hits, contact, np.inf).min(axis=1)
+        per_sector = np.minimum(np.minimum(per_ray[0:-1:2], per_ray[1::2]), per_ray[2::2])
+        return np.maximum(per_sector, 0.0)
 
 
 def perceive_scan(core: LidarCore, scan: LidarScan, state: VehicleState | None

@@ -56,6 +56,8 @@ from foam_common.sectors import centre_bearings_rad, median_index, sector_of_bea
 EQUAL_OCCUPANCY = 1e-9  # minYawCost's "P = P_min", with room for float rounding
 K_GOAL = 0.6  # cost of the full field of view of deviation from the desired bearing
 K_SPEED = 1.0  # cost of a sector that allows no speed at all
+K_OPEN = 0.3  # cost of a short corridor even when it allows the full speed ...
+OPEN_SCALE_M = 6.0  # ... decaying with the free distance on this scale
 BRAKE_BUFFER_M = 0.5  # kept free beyond the computed stopping point
 BLOCKED_FREE_M = 1.2  # a corridor shorter than this is blocked at any speed
 STOP_TURN_RAD = math.radians(45.0)  # turn-in-place step when nothing is free
@@ -201,7 +203,7 @@ class PlannerCore:
             return self._failsafe(now_ns, "vehicle state stale")
         camera = self._usable(camera, now_ns, cfg.camera_timeout_s, cfg.w_camera)
         lidar = self._usable(lidar, now_ns, cfg.lidar_timeout_s, cfg.w_lidar)
-        if camera is None and lidar is None:
+        if camera is None and lidar is None and cfg.mode != "straight":  # the blind floor
             return self._failsafe(now_ns, "camera and lidar stale")
         self._failsafe_sent = False
         source_ns = min(x.stamp_ns for x in (camera, lidar, state) if x is not None)
@@ -218,6 +220,12 @@ class PlannerCore:
             return self._output(now_ns, cmd, "arrived", "fused", "within acceptance radius",
                                 source_ns, dist=dist)
 
+        goal_bearing = wrap_angle(math.atan2(*(goal_xy - pos)[::-1]) - yaw)
+        if cfg.mode == "straight":  # the floor of every comparison: no avoidance at all
+            cmd = self._command(now_ns, source_ns, cruise, yaw + goal_bearing,
+                                yaw + goal_bearing, altitude)
+            return self._output(now_ns, cmd, "cruise", "none", "straight to the goal",
+                                source_ns, cap=cruise, dist=dist)
         p, blind, sensors = fuse(camera, lidar, cfg.w_camera, cfg.w_lidar,
                                  self.unknown_as_occupied and not self.paper)
         cap = cruise
@@ -225,13 +233,7 @@ class PlannerCore:
             cap = min(cap, cfg.lidar_only_speed_m_s)
         elif sensors == "camera-only" and cfg.w_lidar > 0:
             cap = min(cap, cfg.camera_only_speed_m_s)
-        goal_bearing = wrap_angle(math.atan2(*(goal_xy - pos)[::-1]) - yaw)
 
-        if self.cfg.mode == "straight":
-            cmd = self._command(now_ns, source_ns, cruise, yaw + goal_bearing,
-                                yaw + goal_bearing, altitude)
-            return self._output(now_ns, cmd, "cruise", sensors, "straight to the goal",
-                                source_ns, p=p, cap=cruise, dist=dist)
         if self.paper:
             chosen = min_yaw_cost(p, cfg.paper_tie_tolerance)
             med = median_index(self.m)
@@ -268,9 +270,15 @@ class PlannerCore:
         if self.clearance and lidar is not None:
             blocked |= (free < BLOCKED_FREE_M) | (v_allowed < 0.2 * min(cap, cruise))
         v_sector = np.minimum(v_allowed, cap) if self.speed_scaling else np.full(m, cap)
-        cost = p + K_GOAL * np.abs(heading - desired_bearing) / self.hfov
-        if self.speed_scaling:
-            cost += K_SPEED * (1.0 - np.minimum(v_sector, cap) / max(cap, 1e-6))
+        def cost_of(i: np.ndarray | int, head: np.ndarray | float) -> np.ndarray | float:
+            c = p[i] + K_GOAL * np.abs(head - desired_bearing) / self.hfov
+            if self.speed_scaling:
+                c = c + K_SPEED * (1.0 - np.minimum(v_sector[i], cap) / max(cap, 1e-6))
+            if self.clearance and lidar is not None:
+                c = c + K_OPEN * np.exp(-free[i] / OPEN_SCALE_M)  # prefer open corridors
+            return c
+
+        cost = cost_of(np.arange(m), heading)
         # hysteresis holds the previous *world* course: the sector index is body-relative,
         # and keeping an index while the nose turns would keep turning the vehicle
         if self.hysteresis and self._prev_course is not None:
@@ -278,10 +286,7 @@ class PlannerCore:
             kept = int(sector_of_bearing(rel, m, self.hfov))
             if kept >= 0 and not blocked[kept]:
                 heading[kept] = rel
-                cost[kept] = p[kept] + K_GOAL * abs(rel - desired_bearing) / self.hfov \
-                    - cfg.hysteresis_cost
-                if self.speed_scaling:
-                    cost[kept] += K_SPEED * (1.0 - min(v_sector[kept], cap) / max(cap, 1e-6))
+                cost[kept] = cost_of(kept, rel) - cfg.hysteresis_cost
 
         if blocked.all():
             if self.stop_when_blocked:

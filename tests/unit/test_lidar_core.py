@@ -79,8 +79,12 @@ def test_free_distance_sees_a_pole_beside_the_corridor():
     b = math.degrees(math.atan2(-0.3, 5.0))
     r[beam(b)] = math.hypot(5.0, 0.3)
     occ = core("lidar.corridor_half_width_m=0.5").process(scan(r))
-    expected = 5.0 - math.sqrt(0.5**2 - 0.3**2)
-    assert occ.free_distance_m[4] == pytest.approx(expected, abs=0.02)
+    # the pole's bearing (-3.4 deg) lies inside sector 4: a heading straight at it meets it
+    # at its range less the half-width; the centre line alone would give more
+    assert occ.free_distance_m[4] == pytest.approx(math.hypot(5.0, 0.3) - 0.5, abs=0.02)
+    assert occ.free_distance_m[4] < 5.0 - math.sqrt(0.5**2 - 0.3**2)
+    # the next sector's span ends at -5 deg: its nearest ray passes 0.14 m from the pole
+    assert occ.free_distance_m[5] < 5.0
     # sectors pointing well away from it are clear
     assert math.isinf(occ.free_distance_m[0])
 

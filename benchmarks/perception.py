@@ -1,0 +1,159 @@
+"""Perception and planning cost per call, with medians, against a naive reference.
+
+    python benchmarks/perception.py [--json PATH] [--frames N]
+
+- camera: the camera core (foam mode: tracking + replenishing) per 640x480 frame of a
+  textured, moving sequence; beside it, in the same process on the same frames, a
+  naive reference that detects Shi-Tomasi corners on every frame and tracks them back
+  three frames with pyramidal LK (the paper's recipe done plainly). Ratio = ours/naive.
+- lidar: the lidar core per 1440-beam scan.
+- planner: the planner core per decision.
+
+Run it on a quiet machine; the figures are medians over many repetitions and the
+camera pair is interleaved frame by frame so that load hits both alike.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from foam_common.config import load_config
+from foam_common.messages import Goal, LidarScan, SectorOccupancy, VehicleState
+from services.camera.core import CameraCore
+from services.lidar.core import LidarCore
+from services.planner.core import PlannerCore
+
+W, H = 640, 480
+
+
+def textured_sequence(n: int, seed: int = 0) -> list[np.ndarray]:
+    """A scene of blobs that expands and pans, like flying towards textured clutter."""
+    rng = np.random.default_rng(seed)
+    big = np.full((H * 2, W * 2), 110, np.uint8)
+    for _ in range(1500):
+        x, y = rng.integers(0, W * 2), rng.integers(0, H * 2)
+        cv2.rectangle(big, (int(x), int(y)), (int(x + rng.integers(4, 30)),
+                                             int(y + rng.integers(4, 30))),
+                      int(rng.integers(0, 255)), -1)
+    big = cv2.GaussianBlur(big, (0, 0), 1.2)
+    frames = []
+    for k in range(n):
+        s = 1.0 + 0.004 * k  # slow zoom (forward flight) and a pan
+        m = cv2.getRotationMatrix2D((W, H), 0.0, s)
+        m[0, 2] -= W / 2 + 1.5 * k
+        m[1, 2] -= H / 2
+        frames.append(cv2.warpAffine(big, m, (W, H)))
+    return frames
+
+
+class NaiveCamera:
+    """Detect on every frame, then LK back through the past three frames."""
+
+    def __init__(self) -> None:
+        self.prev: list[np.ndarray] = []
+
+    def process(self, frame: np.ndarray) -> np.ndarray:
+        pts = cv2.goodFeaturesToTrack(frame, 300, 0.01, 8, blockSize=5)
+        flow = np.zeros(0)
+        if pts is not None and self.prev:
+            cur_img, cur = frame, pts
+            ok = np.ones(len(pts), bool)
+            for img in reversed(self.prev):
+                nxt, st, _ = cv2.calcOpticalFlowPyrLK(cur_img, img, cur, None, winSize=(15, 15),
+                                                      maxLevel=3)
+                ok &= st.reshape(-1) == 1
+                cur_img, cur = img, nxt
+            flow = np.linalg.norm((pts - cur).reshape(-1, 2), axis=1)[ok] / len(self.prev)
+        self.prev = ([*self.prev, frame])[-3:]
+        return flow
+
+
+def bench_camera(frames: list[np.ndarray]) -> dict:
+    core = CameraCore(load_config(overrides=["camera.mode=foam"], env={}).camera)
+    naive = NaiveCamera()
+    ours_ms, naive_ms = [], []
+    for k, f in enumerate(frames):
+        t0 = time.perf_counter()
+        core.process(f, k * 33_333_333)
+        t1 = time.perf_counter()
+        naive.process(f)
+        t2 = time.perf_counter()
+        if k >= 5:  # warm-up: the tracks and the reference's history fill
+            ours_ms.append((t1 - t0) * 1e3)
+            naive_ms.append((t2 - t1) * 1e3)
+    ours, ref = statistics.median(ours_ms), statistics.median(naive_ms)
+    return {"camera_ms_median": round(ours, 3), "camera_naive_ms_median": round(ref, 3),
+            "camera_ratio": round(ours / ref, 3)}
+
+
+def bench_lidar(n: int) -> dict:
+    core = LidarCore(load_config(env={}).lidar)
+    rng = np.random.default_rng(1)
+    beams = 1440
+    scans = []
+    for i in range(32):
+        r = rng.uniform(0.5, 30.0, beams).astype(np.float32)
+        r[rng.random(beams) < 0.1] = 0.0  # dropouts
+        scans.append(LidarScan(i, i, -math.pi, 2 * math.pi / beams, 40.0, r))
+    times = []
+    for i in range(n):
+        t0 = time.perf_counter()
+        core.process(scans[i % len(scans)], roll_rad=0.02, pitch_rad=0.1, height_m=2.0)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return {"lidar_ms_median": round(statistics.median(times), 4)}
+
+
+def bench_planner(n: int) -> dict:
+    cfg = load_config(env={})
+    core = PlannerCore(cfg.planner, 9, math.radians(90))
+    rng = np.random.default_rng(2)
+    t = 10**10
+    state = VehicleState(t, 1, (0.0, 0.0, 2.0), (4.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, True, "X")
+    core.set_goal(Goal(t, 1, (40.0, 0.0, 2.0), 4.5, 1.0, (0.0, 0.0, 2.0)), state)
+    occs = []
+    for _ in range(32):
+        p = rng.random(9)
+        p /= p.sum()
+        occs.append((SectorOccupancy(t, 1, "camera", math.pi / 2, tuple(p), (False,) * 9,
+                                     (10,) * 9, (math.inf,) * 9, (math.inf,) * 9),
+                     SectorOccupancy(t, 1, "lidar", math.pi / 2, tuple(p[::-1]), (False,) * 9,
+                                     (0,) * 9, tuple(rng.uniform(1, 20, 9)),
+                                     tuple(rng.uniform(1, 20, 9)))))
+    times = []
+    for i in range(n):
+        cam, lid = occs[i % len(occs)]
+        t0 = time.perf_counter()
+        core.step(t, state, cam, lid)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return {"planner_ms_median": round(statistics.median(times), 4)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--json", help="write the figures here")
+    p.add_argument("--frames", type=int, default=200)
+    p.add_argument("--reps", type=int, default=2000)
+    args = p.parse_args()
+    cv2.setNumThreads(1)  # one core, as the goals are stated
+    out = {**bench_camera(textured_sequence(args.frames)), **bench_lidar(args.reps),
+           **bench_planner(args.reps),
+           "machine": f"{platform.machine()}, {os.cpu_count()} cores, OpenCV {cv2.__version__},"
+                      f" numpy {np.__version__}, cv2 threads 1"}
+    print(json.dumps(out, indent=2))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
