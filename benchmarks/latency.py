@@ -1,0 +1,165 @@
+"""End-to-end latency through the real services, and the bare Zenoh hop.
+
+    python benchmarks/latency.py [--json PATH] [--seconds 60]
+
+An embedded router runs in this process; foam-camera, foam-lidar and foam-planner run as
+their own processes. This process plays the drivers: 640x480 images at 30 Hz, lidar
+scans at 10 Hz and vehicle states at 100 Hz (an autopilot's rate), wall-clock stamped.
+
+- ``e2e_ms_p50`` / ``e2e_ms_p99``: image stamp -> the first VelocityCommand whose
+  perception includes that image (its ``source_stamp_ns`` reaches the image stamp),
+  measured at a subscriber here. It includes the wait for the next state (<= 10 ms at
+  100 Hz), since the planner decides once per state.
+- ``zenoh_hop_ms_p50`` / ``p99``: one 307 kB image put -> delivered, through the router
+  (client -> router -> client), against ``inproc_ms`` for the same encode + decode in one
+  process.
+- ``command_age_ms_max``: the oldest perception behind any command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from foam_common import messages as m
+from foam_common.bus import Bus, open_session, router_config
+from foam_common.codec import decode, encode
+from foam_common.config import load_config
+
+W, H = 640, 480
+
+
+def percentile(xs: list[float], q: float) -> float:
+    return round(float(np.percentile(xs, q)), 3) if xs else float("nan")
+
+
+def zenoh_hop(endpoint: str, n: int = 300) -> dict:
+    cfg = load_config(overrides=[f"zenoh.connect={endpoint}"], env={})
+    a, b = Bus.open(cfg, "hop-a"), Bus.open(cfg, "hop-b")
+    img = m.Image(0, 0, W, H, "mono8", bytes(W * H), math.pi / 2)
+    got: dict[int, float] = {}
+    ev = threading.Event()
+
+    def on(msg: m.Image, _t: int) -> None:
+        got[msg.seq] = time.perf_counter()
+        ev.set()
+
+    b.subscribe("bench/hop", m.Image, on)
+    pub = a.publisher("bench/hop")
+    time.sleep(0.5)
+    hops = []
+    for i in range(1, n + 1):
+        ev.clear()
+        t0 = time.perf_counter()
+        pub.put(m.Image(0, i, W, H, "mono8", img.data, img.hfov_rad))
+        if ev.wait(1.0) and i in got:
+            hops.append((got[i] - t0) * 1e3)
+    inproc = []
+    for i in range(n):
+        t0 = time.perf_counter()
+        decode(encode(m.Image(0, i, W, H, "mono8", img.data, img.hfov_rad)))
+        inproc.append((time.perf_counter() - t0) * 1e3)
+    a.close()
+    b.close()
+    return {"zenoh_hop_ms_p50": percentile(hops, 50), "zenoh_hop_ms_p99": percentile(hops, 99),
+            "inproc_ms_p50": percentile(inproc, 50), "image_bytes": len(encode(img))}
+
+
+def end_to_end(endpoint: str, seconds: float) -> dict:
+    env = {**os.environ, "FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": endpoint}
+    bindir = Path(sys.executable).parent
+    procs = [subprocess.Popen([str(bindir / f"foam-{s}"), "--log-level", "WARNING"], env=env)
+             for s in ("camera", "lidar", "planner")]
+    cfg = load_config(overrides=[f"zenoh.connect={endpoint}"], env={})
+    bus = Bus.open(cfg, "bench")
+    k = bus.keys
+    image_sent: dict[int, float] = {}
+    e2e: list[float] = []
+    ages: list[float] = []
+    lock = threading.Lock()
+    pending = []
+
+    def on_command(c: m.VelocityCommand, arrived: int) -> None:
+        with lock:
+            ages.append((arrived - c.source_stamp_ns) / 1e6)
+            for stamp in list(pending):
+                if c.source_stamp_ns >= stamp:
+                    e2e.append((arrived - stamp) / 1e6)
+                    pending.remove(stamp)
+
+    bus.subscribe(k.command, m.VelocityCommand, on_command)
+    pubs = {key: bus.publisher(key) for key in (k.image, k.scan, k.state, k.goal)}
+    time.sleep(3.0)  # the services start and their routes form
+    rng = np.random.default_rng(0)
+    base = (rng.random((H // 8 + 20, W // 8 + 20)) * 255).astype(np.uint8)
+    import cv2
+
+    base = cv2.resize(base, ((W // 8 + 20) * 8, (H // 8 + 20) * 8),
+                      interpolation=cv2.INTER_NEAREST)
+    pubs[k.goal].put(m.Goal(time.time_ns(), 1, (1e5, 0.0, 2.0), 4.5, 1.0, None))
+    start = time.monotonic()
+    next_img = next_scan = next_state = start
+    seq = 0
+    while time.monotonic() - start < seconds:
+        now = time.monotonic()
+        if now >= next_state:
+            next_state += 0.01
+            seq += 1
+            pubs[k.state].put(m.VehicleState(time.time_ns(), seq, (0.0, 0.0, 2.0),
+                                             (4.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, True, "X"))
+        if now >= next_scan:
+            next_scan += 0.1
+            pubs[k.scan].put(m.LidarScan(time.time_ns(), seq, -math.pi, 2 * math.pi / 920,
+                                         40.0, np.full(920, 15.0, np.float32)))
+        if now >= next_img:
+            next_img += 1 / 30
+            off = int((now - start) * 60) % 80
+            frame = np.ascontiguousarray(base[off:off + H, off:off + W])
+            stamp = time.time_ns()
+            with lock:
+                pending.append(stamp)
+            pubs[k.image].put(m.Image(stamp, seq, W, H, "mono8", frame.tobytes(),
+                                      math.pi / 2))
+            image_sent[stamp] = now
+        time.sleep(max(0.0, min(next_state, next_scan, next_img) - time.monotonic()))
+    time.sleep(0.5)
+    bus.close()
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        p.wait(10)
+    return {"e2e_ms_p50": percentile(e2e, 50), "e2e_ms_p99": percentile(e2e, 99),
+            "e2e_samples": len(e2e), "images_sent": len(image_sent),
+            "command_age_ms_max": round(max(ages), 3) if ages else float("nan")}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--json")
+    p.add_argument("--seconds", type=float, default=60.0)
+    p.add_argument("--endpoint", default="tcp/127.0.0.1:17999")
+    args = p.parse_args()
+    router = open_session(router_config([args.endpoint]))
+    try:
+        out = {**zenoh_hop(args.endpoint), **end_to_end(args.endpoint, args.seconds)}
+    finally:
+        router.close()
+    out["machine"] = f"{platform.machine()}, {os.cpu_count()} cores"
+    print(json.dumps(out, indent=2))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
