@@ -124,7 +124,8 @@ class SimService(Service):
         ok = a.wait(lambda: "planner" in a.alive, SERVICE_WAIT_S)
         if not ok:
             self.log.warning("no planner after %.0f s; flying without one", SERVICE_WAIT_S)
-        a.wait(lambda: {"camera", "lidar"} <= a.alive, 2.0)  # a short grace for perception
+        if not self.episodes_done:  # a short grace for perception, at start only
+            a.wait(lambda: {"camera", "lidar"} <= a.alive, 2.0)
         # a live token does not mean our puts reach the service yet: wait for the routes
         routes = {"camera": self.image_out, "lidar": self.scan_out, "planner": self.state_out}
         end = time.monotonic() + SERVICE_WAIT_S

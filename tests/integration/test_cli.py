@@ -1,0 +1,100 @@
+"""The bus tools and episode control, as a user runs them."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from foam_common import messages as m
+from foam_common.keys import SimKeys
+from tests.conftest import free_port
+from tests.integration.procs import Procs, wait_for
+
+pytestmark = pytest.mark.integration
+BIN = Path(sys.executable).parent
+
+
+def test_router_goto_echo_and_status(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = subprocess.Popen([str(BIN / "foam"), "router", "--listen", endpoint],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert "listening on" in router.stdout.readline()
+        session = ["--connect", endpoint]
+        echo = subprocess.Popen([str(BIN / "foam"), "echo", "foam/uav1/mission/goal",
+                                 "--count", "1", "--json", *session],
+                                stdout=subprocess.PIPE, text=True)
+        time.sleep(1.5)
+        goto = subprocess.run([str(BIN / "foam"), "goto", "12", "-3", "--speed", "5",
+                               *session], capture_output=True, text=True, timeout=30)
+        assert goto.returncode == 0, goto.stderr
+        out, _ = echo.communicate(timeout=30)
+        msg = json.loads(out.strip().splitlines()[-1])
+        assert msg["type"] == "Goal" and msg["position_enu_m"][:2] == [12.0, -3.0]
+        assert msg["speed_m_s"] == 5.0
+        bad = subprocess.run([str(BIN / "foam"), "goto", "nan", "0", *session],
+                             capture_output=True, text=True, timeout=30)
+        assert bad.returncode != 0 and "finite" in bad.stderr
+        # a live service shows in `foam status` with its counters
+        with Procs(endpoint, tmp_path) as procs:
+            procs.start("lidar")
+            ok = wait_for(lambda: "lidar" in subprocess.run(
+                [str(BIN / "foam"), "status", *session], capture_output=True, text=True,
+                timeout=30).stdout, 30, 0.5)
+            assert ok
+            st = subprocess.run([str(BIN / "foam"), "status", "--json", *session],
+                                capture_output=True, text=True, timeout=30).stdout
+            rows = [json.loads(line) for line in st.splitlines()]
+            lidar = next(r for r in rows if r["service"] == "lidar")
+            assert set(lidar["counters"]) >= {"received", "published", "dropped", "rejected"}
+            assert lidar["config"]["lidar"]["d_max_m"] == 10.0
+    finally:
+        router.send_signal(signal.SIGINT)
+        router.wait(10)
+
+
+def test_a_bad_config_stops_a_service_at_start_naming_the_field(router_endpoint):
+    r = subprocess.run([str(BIN / "foam-planner"), "--connect", router_endpoint, "--set",
+                        "planner.w_camera=2"], capture_output=True, text=True, timeout=30)
+    assert r.returncode != 0
+    assert "planner.w_camera = 2.0: must be in [0.0, 1.0]" in r.stderr
+
+
+def test_episodes_are_reset_and_stopped_over_zenoh(router_endpoint, tmp_path):
+    from foam_common.bus import Bus
+    from foam_common.config import load_config
+
+    bus = Bus.open(load_config(overrides=[f"zenoh.connect={router_endpoint}"], env={}), "t")
+    results: list[m.EpisodeResult] = []
+    bus.subscribe(SimKeys.episode_result, m.EpisodeResult, lambda r, t: results.append(r))
+    ctl = bus.publisher(SimKeys.episode_control)
+    try:
+        with Procs(router_endpoint, tmp_path, ["sim.t_max_s=30"]) as procs:
+            procs.start("lidar")
+            procs.start("planner")
+            procs.start("sim", "--world", "pole", "--realtime")
+            assert wait_for(lambda: "sim" in _alive(bus), 30)
+            time.sleep(2.0)
+            ctl.put(m.EpisodeControl(0, 1, "stop", "", 0, 0.0, 2.0))
+            assert wait_for(lambda: results, 20)
+            assert results[0].outcome == "stopped" and results[0].world == "pole"
+            ctl.put(m.EpisodeControl(0, 2, "reset", "town", 3, 3.0, 2.0))
+            time.sleep(3.0)
+            ctl.put(m.EpisodeControl(0, 3, "stop", "", 0, 0.0, 2.0))
+            assert wait_for(lambda: len(results) >= 2, 30)
+            assert results[1].world == "town" and results[1].world_seed == 3
+            assert results[1].time_s > 0.5  # it flew for a while in real time
+    finally:
+        bus.close()
+
+
+def _alive(bus) -> list[str]:
+    from foam_common.bus import live_services
+
+    return live_services(bus.session, bus.keys, 1.0)
