@@ -22,7 +22,9 @@ speed scaling use it.
 Ground filter (``filter_ground``): the lidar is body-mounted, so when the vehicle
 pitches or rolls its beams slope and can hit the ground. Given roll, pitch and height
 above ground, a return whose point lies within ``ground_margin_m`` of the ground is
-dropped.
+dropped from eq. 2 and from the obstacles, but it still limits what the sector can
+have seen: the sector's free distance is at most the horizontal distance of its
+nearest ground hit (pitched 30 deg nose-down at 2 m, the lidar sees 3.5 m ahead).
 """
 
 from __future__ import annotations
@@ -66,27 +68,29 @@ class LidarCore:
         return self._cos, self._sin, self._sector
 
     def valid_returns(self, scan: LidarScan, roll_rad: float, pitch_rad: float,
-                      height_m: float | None) -> np.ndarray:
-        """True where a beam hit something that is not the ground."""
+                      height_m: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """(obstacle, ground): beams that hit something, split by whether it is the ground."""
         r = scan.ranges_m
         with np.errstate(invalid="ignore"):
             valid = np.isfinite(r) & (r >= max(self.cfg.range_min_m, 1e-6)) & \
                 (r <= scan.range_max_m)
+        ground = np.zeros_like(valid)
         if self.filter_ground and height_m is not None:
             cos_a, sin_a, _ = self._geometry(scan)
             # height of each beam's direction in the gravity-aligned frame (per metre)
             z_per_m = -math.sin(pitch_rad) * cos_a + \
                 math.cos(pitch_rad) * math.sin(roll_rad) * sin_a
             above_ground = height_m + self.cfg.mount_height_m + np.where(valid, r, 0) * z_per_m
-            valid &= above_ground > self.cfg.ground_margin_m
-        return valid
+            ground = valid & (above_ground <= self.cfg.ground_margin_m)
+            valid &= ~ground
+        return valid, ground
 
     def process(self, scan: LidarScan, *, roll_rad: float = 0.0, pitch_rad: float = 0.0,
                 height_m: float | None = None) -> SectorOccupancy:
         cfg, m = self.cfg, self.m
         cos_a, sin_a, sector = self._geometry(scan)
         r = scan.ranges_m.astype(np.float64)
-        valid = self.valid_returns(scan, roll_rad, pitch_rad, height_m)
+        valid, ground = self.valid_returns(scan, roll_rad, pitch_rad, height_m)
         in_fov = sector >= 0
 
         # eq. 2 over the field of view
@@ -107,6 +111,14 @@ class LidarCore:
         px, py = r[near] * cos_a[near], r[near] * sin_a[near]
         ahead = px > -cfg.corridor_half_width_m
         free = self._free_distance(px[ahead], py[ahead])
+        # a beam that met the ground saw nothing beyond it: a tilted lidar (nose down while
+        # accelerating) is blind ahead, and "no obstacle seen" must not read as "free"
+        seen = ground & in_fov
+        if seen.any():
+            horizontal = r[seen] * math.cos(pitch_rad)
+            visible = np.full(m, np.inf)
+            np.minimum.at(visible, sector[seen], horizontal)
+            free = np.minimum(free, visible)
         self._seq += 1
         return SectorOccupancy(
             stamp_ns=scan.stamp_ns, seq=self._seq, source="lidar", hfov_rad=self.hfov,

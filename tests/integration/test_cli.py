@@ -98,3 +98,18 @@ def _alive(bus) -> list[str]:
     from foam_common.bus import live_services
 
     return live_services(bus.session, bus.keys, 1.0)
+
+
+@pytest.mark.slow
+def test_foam_demo_flies_and_writes_its_summary(tmp_path):
+    run_dir = tmp_path / "demo"
+    r = subprocess.run([str(BIN / "foam"), "demo", "--world", "pole", "--listen",
+                        f"tcp/127.0.0.1:{free_port()}", "--run-dir", str(run_dir)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "FOAM demo: SUCCESS" in r.stdout
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["outcome"] == "success" and summary["world"] == "pole"
+    assert (run_dir / "trajectory.png").stat().st_size > 10000
+    for name in ("camera", "lidar", "planner", "sim"):  # every service ran as its own process
+        assert f"{name} running" in (run_dir / f"{name}.log").read_text()

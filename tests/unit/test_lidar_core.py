@@ -104,9 +104,12 @@ def test_pitched_down_the_ground_is_filtered_but_real_obstacles_stay():
     # and without the filter it fills the sectors
     assert sum(core("lidar.filter_ground=false").process(s, pitch_rad=pitch,
                                                           height_m=2.0).occupancy) > 0.99
-    # the tree beside (outside the FOV) still limits nothing ahead, but is not dropped
+    # but the ground hits bound what the sectors can have seen: nose-down, the lidar is
+    # blind beyond the ground 2 / tan(20 deg) = 5.5 m ahead, so nothing there is "free"
     occ = core().process(s, pitch_rad=pitch, height_m=2.0)
-    assert occ.free_distance_m[0] > 0
+    assert all(f <= 2.0 / math.tan(pitch) + 0.5 for f in occ.free_distance_m)
+    level = core().process(scan(empty_ranges()), pitch_rad=0.0, height_m=2.0)
+    assert all(math.isinf(f) for f in level.free_distance_m)
 
 
 def test_a_sector_without_beams_is_unknown():
