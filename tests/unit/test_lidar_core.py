@@ -107,7 +107,10 @@ def test_pitched_down_the_ground_is_filtered_but_real_obstacles_stay():
     # but the ground hits bound what the sectors can have seen: nose-down, the lidar is
     # blind beyond the ground 2 / tan(20 deg) = 5.5 m ahead, so nothing there is "free"
     occ = core().process(s, pitch_rad=pitch, height_m=2.0)
-    assert all(f <= 2.0 / math.tan(pitch) + 0.5 for f in occ.free_distance_m)
+    assert occ.free_distance_m[4] == pytest.approx(2.0 / math.tan(pitch), abs=0.05)
+    # (farther at the sides: the ground there is 2 / (tan(pitch) cos(bearing)) away)
+    assert all(f <= 2.0 / (math.tan(pitch) * math.cos(math.radians(45))) + 0.01
+               for f in occ.free_distance_m)
     level = core().process(scan(empty_ranges()), pitch_rad=0.0, height_m=2.0)
     assert all(math.isinf(f) for f in level.free_distance_m)
 
