@@ -116,8 +116,9 @@ def run(args: argparse.Namespace) -> int:
     episodes = run_all(tasks, out / "episodes.jsonl", args.workers, progress)
     print()
     cells = aggregate(episodes)
-    meta = {"command": shlex.join(["foam", *sys.argv[1:]]), "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
-            f"{platform.python_implementation()} {platform.python_version()}",
+    meta = {"command": shlex.join(["foam", *sys.argv[1:]]),
+            "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
+                       f"{platform.python_implementation()} {platform.python_version()}",
             "wall_time_s": round(time.monotonic() - started, 1)}
     (out / "results.json").write_text(json.dumps({"meta": meta, "cells": cells}, indent=1))
     (out / "results.md").write_text(markdown_table(cells))

@@ -168,6 +168,44 @@ class SimConfig:
                                     hi=120.0)
     t_max_s: float = opt(60.0, "episode timeout", lo=1.0, hi=36000.0)
     speed_m_s: float = opt(4.5, "mission speed", lo=0.1, hi=30.0)
+    autopilot: str = opt("none", "none = the sim flies the command key; px4 | ardupilot = "
+                         "a MAVLink autopilot for foam-mavlink",
+                         choices=("none", "px4", "ardupilot"))
+    mavlink: str = opt("udpout:127.0.0.1:14550", "the sim autopilot's MAVLink endpoint")
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    connection: str = opt("udpin:127.0.0.1:14550", "pymavlink connection: /dev/ttyTHS1, "
+                          "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, or a .tlog")
+    baud: int = opt(921600, "serial baud rate", lo=1200, hi=4_000_000)
+    autopilot: str = opt("auto", "auto = from the autopilot's heartbeat",
+                         choices=("auto", "px4", "ardupilot"))
+    source_system: int = opt(1, "our MAVLink system id (the vehicle's)", lo=1, hi=255)
+    source_component: int = opt(191, "our component id (191 onboard computer, 196 avoidance)",
+                                lo=1, hi=255)
+    setpoint_hz: float = opt(20.0, "setpoint stream rate (PX4 offboard needs >= 2 Hz)",
+                             lo=2.0, hi=200.0)
+    telemetry_hz: float = opt(50.0, "LOCAL_POSITION_NED and ATTITUDE rate asked for",
+                              lo=1.0, hi=500.0)
+    max_speed_m_s: float = opt(12.0, "envelope: horizontal speed clamp", lo=0.0, hi=50.0)
+    altitude_min_m: float = opt(0.5, "envelope: lowest altitude target", lo=-100.0, hi=1000.0)
+    altitude_max_m: float = opt(30.0, "envelope: highest altitude target", lo=0.0, hi=1000.0)
+    geofence_radius_m: float = opt(200.0, "envelope: radius around home (0 = off)", lo=0.0,
+                                   hi=100000.0)
+    command_stale_s: float = opt(0.3, "older command: a zero-velocity hold setpoint", lo=0.05,
+                                 hi=10.0)
+    command_lost_s: float = opt(1.5, "older still: ask the autopilot to hold, stop streaming",
+                                lo=0.1, hi=60.0)
+    z_gain: float = opt(1.0, "altitude error to climb rate [1/s]", lo=0.0, hi=10.0)
+    vz_max_m_s: float = opt(1.5, "climb/sink rate limit", lo=0.1, hi=10.0)
+    arm: bool = opt(False, "arm and take off (to takeoff_m) at start")
+    takeoff_m: float = opt(2.0, "takeoff altitude", lo=0.5, hi=100.0)
+    land_on_arrival: bool = opt(False, "land when the planner reports arrival")
+    obstacle_distance: bool = opt(True, "forward the lidar as OBSTACLE_DISTANCE at 10 Hz")
+    signing_key_file: str = opt("", "MAVLink 2 signing: a file holding the 32-byte key (hex)")
+    replay: bool = opt(False, "the connection is a recorded log: publish its state only")
+    replay_rate: float = opt(1.0, "replay speed (0 = as fast as possible)", lo=0.0, hi=1000.0)
 
 
 SECTIONS: dict[str, type] = {
@@ -176,6 +214,7 @@ SECTIONS: dict[str, type] = {
     "lidar": LidarConfig,
     "planner": PlannerConfig,
     "sim": SimConfig,
+    "bridge": BridgeConfig,
 }
 
 
@@ -187,6 +226,7 @@ class FoamConfig:
     lidar: LidarConfig = field(default_factory=LidarConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    bridge: BridgeConfig = field(default_factory=BridgeConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -310,6 +350,12 @@ def _cross_checks(cfg: FoamConfig) -> None:
     if cfg.sim.physics_hz % cfg.sim.control_hz:
         raise ConfigError(f"sim.physics_hz = {cfg.sim.physics_hz}: must be a multiple of "
                           f"sim.control_hz ({cfg.sim.control_hz})")
+    if cfg.bridge.altitude_min_m >= cfg.bridge.altitude_max_m:
+        raise ConfigError(f"bridge.altitude_min_m = {cfg.bridge.altitude_min_m}: must be below "
+                          f"bridge.altitude_max_m ({cfg.bridge.altitude_max_m})")
+    if cfg.bridge.command_lost_s <= cfg.bridge.command_stale_s:
+        raise ConfigError(f"bridge.command_lost_s = {cfg.bridge.command_lost_s}: must exceed "
+                          f"bridge.command_stale_s ({cfg.bridge.command_stale_s})")
     for where, res in (("camera.resolution", cfg.camera.resolution),
                        ("sim.camera_resolution", cfg.sim.camera_resolution)):
         parse_resolution(res, where)

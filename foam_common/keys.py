@@ -67,6 +67,10 @@ class Keys:
     def goal(self) -> str:
         return f"{self.root}/mission/goal"
 
+    @property
+    def link(self) -> str:
+        return f"{self.root}/mavlink/link"
+
     # presence and introspection
     def health(self, service: str) -> str:
         return f"{self.root}/health/{service}"

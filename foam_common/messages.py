@@ -210,6 +210,22 @@ class Goal(_Message):
     start_enu_m: tuple[float, float, float] | None = spec(lo=-1e6, hi=1e6, optional=True)
 
 
+LINK_STATES = ("connecting", "waiting", "streaming", "hold", "lost", "replay")
+
+
+@dataclass(frozen=True, eq=False)
+class LinkStatus(_Message):
+    """The MAVLink bridge's view of the autopilot link, published on every transition."""
+
+    stamp_ns: int = spec(lo=0)
+    seq: int = spec(lo=0)
+    link: str = spec(choices=LINK_STATES)
+    autopilot: str = spec(max_len=16)
+    mode: str = spec(max_len=32)
+    armed: bool = spec()
+    reason: str = spec(max_len=200)
+
+
 EPISODE_COMMANDS = ("reset", "stop")
 EPISODE_OUTCOMES = ("success", "collision", "timeout", "stopped")
 
@@ -262,5 +278,5 @@ class EpisodeResult(_Message):
 MESSAGE_TYPES: dict[str, type] = {
     cls.__name__: cls
     for cls in (Image, LidarScan, SectorOccupancy, VehicleState, VelocityCommand,
-                PlannerDecision, Goal, SimClock, EpisodeControl, EpisodeResult)
+                PlannerDecision, Goal, LinkStatus, SimClock, EpisodeControl, EpisodeResult)
 }

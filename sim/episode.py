@@ -86,6 +86,9 @@ class Episode:
                            cfg.lidar_dropout, np.random.default_rng(rng.integers(2**31)),
                            self.params.radius_m + 0.02)
         self.camera_on, self.lidar_on = camera, lidar
+        # added to every stamp the episode publishes: 0 keeps sim time (lockstep); a wall
+        # clock epoch makes the sensors look like real drivers (the MAVLink loop)
+        self.stamp_offset_ns = 0
         self.tick = 0
         self.time_ns = 0
         self.control_ns = NS_PER_S // cfg.control_hz
@@ -99,6 +102,11 @@ class Episode:
         self.last_command: VelocityCommand | None = None
         self._record()
 
+    @property
+    def stamp_ns(self) -> int:
+        """The stamp of what the episode publishes now."""
+        return self.time_ns + self.stamp_offset_ns
+
     # ------------------------------------------------------------ the tick protocol
 
     def sensors(self) -> tuple[Image | None, LidarScan | None]:
@@ -108,13 +116,13 @@ class Episode:
         if self.camera_on and self.time_ns >= self._next_camera_ns:
             self._next_camera_ns += int(NS_PER_S / self.cfg.camera_hz)
             frame = self.camera.render(self.quad)
-            image = Image(stamp_ns=self.time_ns, seq=self._seq, width_px=frame.shape[1],
+            image = Image(stamp_ns=self.stamp_ns, seq=self._seq, width_px=frame.shape[1],
                           height_px=frame.shape[0], encoding="mono8", data=frame.tobytes(),
                           hfov_rad=self.hfov)
         if self.lidar_on and self.time_ns >= self._next_lidar_ns:
             self._next_lidar_ns += int(NS_PER_S / self.cfg.lidar_hz)
             ranges = self.lidar.scan(self.quad)
-            scan = LidarScan(stamp_ns=self.time_ns, seq=self._seq,
+            scan = LidarScan(stamp_ns=self.stamp_ns, seq=self._seq,
                              angle_min_rad=self.lidar.angle_min,
                              angle_increment_rad=self.lidar.increment,
                              range_max_m=self.lidar.range_m, ranges_m=ranges)
@@ -123,7 +131,7 @@ class Episode:
     def state(self) -> VehicleState:
         q = self.quad
         return VehicleState(
-            stamp_ns=self.time_ns, seq=self.tick, position_enu_m=tuple(float(v) for v in q.pos),
+            stamp_ns=self.stamp_ns, seq=self.tick, position_enu_m=tuple(float(v) for v in q.pos),
             velocity_enu_m_s=tuple(float(v) for v in q.vel), roll_rad=float(q.roll),
             pitch_rad=float(q.pitch), yaw_rad=float(q.yaw),
             yaw_rate_rad_s=float(np.clip(q.yaw_rate_rad_s, -50, 50)), armed=True,
@@ -133,7 +141,7 @@ class Episode:
         gx, gy = self.world.goal_xy_m
         sx, sy = self.world.start_xy_m
         alt = self.world.altitude_m
-        return Goal(stamp_ns=self.time_ns, seq=seq, position_enu_m=(gx, gy, alt),
+        return Goal(stamp_ns=self.stamp_ns, seq=seq, position_enu_m=(gx, gy, alt),
                     speed_m_s=self.speed_m_s, acceptance_radius_m=ACCEPTANCE_RADIUS_M,
                     start_enu_m=(sx, sy, alt))
 
@@ -142,9 +150,9 @@ class Episode:
         until it is ``SETPOINT_LOSS_S`` old: then the vehicle holds where it is."""
         last = self.last_command
         if command is None and last is not None and not last.hold and \
-                (self.time_ns - last.stamp_ns) / NS_PER_S > SETPOINT_LOSS_S:
+                (self.stamp_ns - last.stamp_ns) / NS_PER_S > SETPOINT_LOSS_S:
             log.warning("no setpoint for %.1f s: holding", SETPOINT_LOSS_S)
-            command = VelocityCommand(self.time_ns, last.seq, last.source_stamp_ns, 0.0,
+            command = VelocityCommand(self.stamp_ns, last.seq, last.source_stamp_ns, 0.0,
                                       last.course_rad, self.quad.setpoint.yaw_rad,
                                       last.altitude_m, True)
         if command is not None:

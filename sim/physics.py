@@ -334,10 +334,13 @@ class Scene:
 
 @dataclass
 class Setpoint:
+    """ENU velocity and yaw; altitude held, or a climb rate when ``vz_m_s`` is given."""
+
     vx_m_s: float = 0.0
     vy_m_s: float = 0.0
     yaw_rad: float = 0.0
     altitude_m: float = 2.0
+    vz_m_s: float | None = None
 
 
 def _vee(m: np.ndarray) -> np.ndarray:
@@ -388,8 +391,8 @@ class Quadcopter:
         d_err = (err - self.prev_vel_error) / dt
         self.prev_vel_error = err
         a_xy = p.vel_p * err + p.vel_i * self.vel_integral + p.vel_d * np.clip(d_err, -20, 20)
-        vz_sp = float(np.clip(p.z_p * (sp.altitude_m - self.pos[2]), -p.vz_max_m_s,
-                              p.vz_max_m_s))
+        vz_sp = float(np.clip(p.z_p * (sp.altitude_m - self.pos[2]) if sp.vz_m_s is None
+                              else sp.vz_m_s, -p.vz_max_m_s, p.vz_max_m_s))
         a_z = p.vz_p * (vz_sp - self.vel[2])
         # thrust vector with the tilt and thrust limits (vertical has priority)
         f_max = p.thrust_to_weight * p.mass_kg * G

@@ -81,6 +81,15 @@ class SimService(Service):
         self.bus.subscribe(k.lidar_occupancy, m.SectorOccupancy,
                            lambda o, t: a.update(lidar_ns=max(a.lidar_ns, o.stamp_ns)))
         self.bus.subscribe(k.decision, m.PlannerDecision, lambda d, t: a.update(decision=d))
+        self.autopilot = None
+        if self.cfg.sim.autopilot != "none":
+            from sim.autopilot import MavlinkAutopilot
+
+            if self.cfg.sim.lockstep:
+                self.log.info("with a MAVLink autopilot the sim runs in real time")
+            self.autopilot = MavlinkAutopilot(self.cfg.sim.autopilot, self.cfg.sim.mavlink)
+            self.log.info("MAVLink autopilot (%s) on %s", self.cfg.sim.autopilot,
+                          self.cfg.sim.mavlink)
         self.bus.subscribe(k.command, m.VelocityCommand, lambda c, t: a.update(command=c))
         self.controls: list[m.EpisodeControl] = []
         self.bus.subscribe(SimKeys.episode_control, m.EpisodeControl,
@@ -115,6 +124,7 @@ class SimService(Service):
         self.log.info("episode: world %s seed %d, %.1f m/s, renderer %s", world.name, seed,
                       speed, self.episode.scene.renderer_name)
         self._goal_sent = False
+        self._goal_sent_to_planner = False
         self._wall0 = time.monotonic()
         self.mode.set("waiting", "for the services")
 
@@ -158,6 +168,9 @@ class SimService(Service):
         if ep is None or ep.outcome:
             self.shutdown.wait(IDLE_WAIT_S)
             return
+        if self.autopilot is not None:
+            self._tick_autopilot(ep)
+            return
         lockstep = self.cfg.sim.lockstep
         if not self._goal_sent:
             self._wait_for_services()
@@ -172,7 +185,7 @@ class SimService(Service):
             self.image_out.put(image)
         if scan is not None:
             self.scan_out.put(scan)
-        t = ep.time_ns
+        t = ep.stamp_ns
         if lockstep:
             need_cam = image is not None and "camera" in a.alive
             need_lidar = scan is not None and "lidar" in a.alive
@@ -185,13 +198,46 @@ class SimService(Service):
         command = self._exchange_state(state, lockstep, timeout)
         latency_ms = (time.perf_counter() - t_wall) * 1e3
         ep.apply(command, latency_ms if command is not None else None)
-        self.clock_out.put(m.SimClock(t, ep.tick, ep.tick, _rtf(t, self._wall0)))
+        self.clock_out.put(m.SimClock(ep.time_ns, ep.tick, ep.tick, _rtf(ep.time_ns,
+                                                                         self._wall0)))
         if ep.advance():
             self._finish()
         elif not lockstep:  # real time: pace to the wall clock
             ahead = ep.time_ns / NS_PER_S - (time.monotonic() - self._wall0)
             if ahead > 0:
                 self.shutdown.wait(ahead)
+
+    def _tick_autopilot(self, ep: Episode) -> None:
+        """Real time, the loop closed over MAVLink: the bridge publishes the state."""
+        ap = self.autopilot
+        assert ap is not None
+        if not self._goal_sent:
+            self._goal_sent = True
+            self._wall0 = time.monotonic()
+            ep.stamp_offset_ns = time.time_ns() - ep.time_ns  # stamps on the wall clock
+            self.mode.set("flying", "over MAVLink")
+        t_s = ep.time_ns / NS_PER_S
+        ap.step(t_s, ep.quad)
+        # render and cast only for someone: the sim must keep up with the wall clock here
+        ep.camera_on = self.image_out.has_subscribers
+        ep.lidar_on = self.scan_out.has_subscribers
+        if not self._goal_sent_to_planner and {"planner", "mavlink"} <= self.answers.alive:
+            self._goal_sent_to_planner = True
+            self.goal_out.put(ep.goal())
+        image, scan = ep.sensors()
+        if image is not None:
+            self.image_out.put(image)
+        if scan is not None:
+            self.scan_out.put(scan)
+        ep.quad.setpoint = ap.model.setpoint_for(ep.quad, ep.world.altitude_m)
+        self.clock_out.put(m.SimClock(ep.time_ns, ep.tick, ep.tick, _rtf(ep.time_ns,
+                                                                         self._wall0)))
+        if ep.advance():
+            self._finish()
+            return
+        ahead = ep.time_ns / NS_PER_S - (time.monotonic() - self._wall0)
+        if ahead > 0:
+            self.shutdown.wait(ahead)
 
     def _exchange_state(self, state: m.VehicleState, lockstep: bool, timeout: float
                         ) -> m.VelocityCommand | None:
@@ -255,6 +301,8 @@ class SimService(Service):
             self.shutdown.set()
 
     def close(self) -> None:
+        if self.autopilot is not None:
+            self.autopilot.close()
         self._liveliness.undeclare()
         if self.episode is not None:
             self.episode.close()
@@ -279,6 +327,10 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="exit after the episode(s): status 0 on success")
     p.add_argument("--episodes", type=int, default=1, help="with --exit-after")
     p.add_argument("--result-json", metavar="PATH", help="write the result and trajectory")
+    p.add_argument("--autopilot", choices=["px4", "ardupilot"],
+                   help="play a MAVLink autopilot for foam-mavlink (real time)")
+    p.add_argument("--mavlink", metavar="CONNECTION",
+                   help="its endpoint (default udpout:127.0.0.1:14550)")
 
 
 def overrides(args: argparse.Namespace) -> list[str]:
@@ -289,8 +341,12 @@ def overrides(args: argparse.Namespace) -> list[str]:
         out.append(f"sim.world_seed={args.seed}")
     if args.speed is not None:
         out.append(f"sim.speed_m_s={args.speed}")
-    if args.realtime:
+    if args.realtime or args.autopilot:
         out.append("sim.lockstep=false")
+    if args.autopilot:
+        out.append(f"sim.autopilot={args.autopilot}")
+    if args.mavlink:
+        out.append(f"sim.mavlink={args.mavlink}")
     return out
 
 

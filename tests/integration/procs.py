@@ -18,7 +18,8 @@ def service_cmd(name: str) -> list[str]:
     exe = BIN / f"foam-{name}"
     return [str(exe)] if exe.exists() else [sys.executable, "-m", {
         "camera": "services.camera.service", "lidar": "services.lidar.service",
-        "planner": "services.planner.service", "sim": "sim.service"}[name]]
+        "planner": "services.planner.service", "sim": "sim.service",
+        "mavlink": "services.mavlink_bridge.service"}[name]]
 
 
 class Procs:

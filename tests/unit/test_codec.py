@@ -29,6 +29,7 @@ SAMPLES = [
                       4.5, 12.0, "avoiding", True),
     m.Goal(13, 14, (40.0, 0.0, 2.0), 4.5, 1.0, None),
     m.Goal(13, 14, (40.0, 0.0, 2.0), 4.5, 1.0, (0.0, 0.0, 2.0)),
+    m.LinkStatus(14, 15, "streaming", "px4", "OFFBOARD", True, "ok"),
     m.SimClock(15, 16, 17, 2.5),
     m.EpisodeControl(18, 19, "reset", "forest", 3, 7.0, 2.0),
     m.EpisodeResult(20, 21, "pole", 0, "collision", 5.2, 21.0, 1.05, 0.3, 1.1, -0.1,

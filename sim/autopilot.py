@@ -1,0 +1,205 @@
+"""The sim as a MAVLink autopilot, with the semantics a companion meets on a vehicle.
+
+:class:`AutopilotModel` is the behaviour (time passed in): modes with the real custom
+mode numbers, arming, setpoints, and the failsafes of ``docs``' MAVLink facts:
+
+- PX4: OFFBOARD is refused unless setpoints have been streaming; without a setpoint for
+  COM_OF_LOSS_T (1 s) it falls back to Position mode (COM_OBL_RC_ACT = 0) and holds.
+- ArduPilot: GUIDED takes velocity setpoints; after GUID_TIMEOUT (3 s) without one the
+  vehicle stops (velocity zeroed) and stays in GUIDED.
+
+:class:`MavlinkAutopilot` puts it on a pymavlink link: heartbeats at 1 Hz, telemetry at the
+rates asked for with SET_MESSAGE_INTERVAL (50 Hz default), COMMAND_ACK for every
+COMMAND_LONG.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+from services.mavlink_bridge import core as mc
+from services.mavlink_bridge.wire import mavutil
+from sim.physics import Quadcopter, Setpoint
+
+log = logging.getLogger(__name__)
+
+PX4_OFFBOARD_LOSS_S = 1.0  # COM_OF_LOSS_T
+PX4_OFFBOARD_MIN_STREAM = 2  # setpoints seen before OFFBOARD is accepted
+ARDUPILOT_GUIDED_TIMEOUT_S = 3.0  # GUID_TIMEOUT
+MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = 0, 2, 3
+
+
+@dataclass
+class Target:
+    vx_enu: float = 0.0
+    vy_enu: float = 0.0
+    vz_enu: float = 0.0
+    yaw_enu: float | None = None
+
+
+class AutopilotModel:
+    def __init__(self, kind: str, start_mode: str | None = None, armed: bool = True) -> None:
+        if kind not in ("px4", "ardupilot"):
+            raise ValueError(f"autopilot {kind!r}: px4 or ardupilot")
+        self.kind = kind
+        self.mode = start_mode or ("POSCTL" if kind == "px4" else "LOITER")
+        self.armed = armed
+        self.target = Target()
+        self.last_setpoint_s: float | None = None
+        self.setpoints_seen = 0
+        self.events: list[str] = []
+
+    # heartbeat fields
+    def custom_mode(self) -> int:
+        if self.kind == "px4":
+            main, _, sub = self.mode.partition(".")
+            return mc.px4_custom_mode(mc.PX4_MAIN[main], mc.PX4_AUTO_SUB.get(sub, 0))
+        return mc.ARDUCOPTER[self.mode]
+
+    def base_mode(self) -> int:
+        return mc.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mc.MAV_MODE_FLAG_SAFETY_ARMED
+                                                       if self.armed else 0)
+
+    def heartbeat_autopilot(self) -> int:
+        return mc.MAV_AUTOPILOT_PX4 if self.kind == "px4" else mc.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    # inputs
+    def on_setpoint(self, now_s: float, frame: int, mask: int, vx: float, vy: float, vz: float,
+                    yaw: float) -> None:
+        if frame != mavutil.mavlink.MAV_FRAME_LOCAL_NED:
+            self.events.append(f"setpoint in frame {frame} ignored")
+            return
+        if mask & mc.TypeMask.VX_IGNORE:
+            return
+        e, n, u = mc.ned_to_enu(vx, vy, vz)
+        yaw_enu = None if mask & mc.TypeMask.YAW_IGNORE else mc.yaw_ned_to_enu(yaw)
+        self.target = Target(e, n, u, yaw_enu)
+        self.last_setpoint_s = now_s
+        self.setpoints_seen += 1
+
+    def on_command(self, now_s: float, command: int, p: list[float]) -> int:
+        if command == mavutil.mavlink.MAV_CMD_DO_SET_MODE:
+            return self._set_mode(now_s, int(p[1]), int(p[2]))
+        if command == mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            self.armed = p[0] >= 0.5
+            return MAV_RESULT_ACCEPTED
+        if command == mavutil.mavlink.MAV_CMD_NAV_LAND:
+            self.mode = "AUTO.LAND" if self.kind == "px4" else "LAND"
+            return MAV_RESULT_ACCEPTED
+        if command == mavutil.mavlink.MAV_CMD_NAV_TAKEOFF:
+            return MAV_RESULT_ACCEPTED if self.armed else MAV_RESULT_DENIED
+        if command == mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return MAV_RESULT_ACCEPTED
+        return MAV_RESULT_UNSUPPORTED
+
+    def _set_mode(self, now_s: float, main: int, sub: int) -> int:
+        if self.kind == "px4":
+            name = next((k for k, v in mc.PX4_MAIN.items() if v == main), None)
+            if name is None:
+                return MAV_RESULT_DENIED
+            if name == "OFFBOARD" and not self._streaming(now_s):
+                self.events.append("OFFBOARD refused: no setpoint stream")
+                return MAV_RESULT_DENIED
+            if name == "AUTO":
+                sub_name = next((k for k, v in mc.PX4_AUTO_SUB.items() if v == sub), None)
+                if sub_name is None:
+                    return MAV_RESULT_DENIED
+                name = f"AUTO.{sub_name}"
+            self.mode = name
+            return MAV_RESULT_ACCEPTED
+        name = next((k for k, v in mc.ARDUCOPTER.items() if v == main), None)
+        if name is None:
+            return MAV_RESULT_DENIED
+        self.mode = name
+        return MAV_RESULT_ACCEPTED
+
+    def _streaming(self, now_s: float) -> bool:
+        return (self.setpoints_seen >= PX4_OFFBOARD_MIN_STREAM and self.last_setpoint_s
+                is not None and now_s - self.last_setpoint_s < PX4_OFFBOARD_LOSS_S)
+
+    # what the vehicle does
+    def tick(self, now_s: float) -> None:
+        """The failsafes."""
+        age = math.inf if self.last_setpoint_s is None else now_s - self.last_setpoint_s
+        if self.kind == "px4" and self.mode == "OFFBOARD" and age > PX4_OFFBOARD_LOSS_S:
+            self.mode = "POSCTL"  # COM_OBL_RC_ACT = 0: Position mode
+            self.events.append(f"offboard lost after {age:.2f} s: POSCTL")
+        if self.kind == "ardupilot" and self.mode == "GUIDED" and \
+                age > ARDUPILOT_GUIDED_TIMEOUT_S and self.target != Target(yaw_enu=None):
+            self.target = Target()
+            self.events.append(f"guided velocity timeout after {age:.2f} s: stopped")
+
+    def setpoint_for(self, quad: Quadcopter, altitude_m: float) -> Setpoint:
+        """The physics setpoint: follow the stream in OFFBOARD/GUIDED, else hold."""
+        flying = self.mode in ("OFFBOARD", "GUIDED")
+        yaw = quad.setpoint.yaw_rad
+        if flying and self.armed:
+            t = self.target
+            if t.yaw_enu is not None:
+                yaw = t.yaw_enu
+            return Setpoint(t.vx_enu, t.vy_enu, yaw, altitude_m, vz_m_s=t.vz_enu)
+        if self.mode in ("AUTO.LAND", "LAND"):
+            return Setpoint(0.0, 0.0, yaw, 0.0)
+        return Setpoint(0.0, 0.0, yaw, altitude_m)  # POSCTL / LOITER / BRAKE: hold
+
+
+class MavlinkAutopilot:
+    """The model on a pymavlink link (the sim's end: udpout to the bridge, or udpin)."""
+
+    def __init__(self, kind: str, connection: str, system_id: int = 1) -> None:
+        self.model = AutopilotModel(kind)
+        self.conn = mavutil.mavlink_connection(connection, source_system=system_id,
+                                               source_component=1)
+        self.last_heartbeat_s = -1.0
+        self.last_telemetry_s = -1.0
+        self.telemetry_period_s = 0.02
+        self.boot_s: float | None = None
+
+    def step(self, now_s: float, quad: Quadcopter) -> None:
+        """Receive what the companion sent, run the failsafes, send what is due."""
+        if self.boot_s is None:
+            self.boot_s = now_s
+        for _ in range(100):
+            msg = self.conn.recv_match(blocking=False)
+            if msg is None:
+                break
+            t = msg.get_type()
+            if t == "SET_POSITION_TARGET_LOCAL_NED":
+                self.model.on_setpoint(now_s, msg.coordinate_frame, msg.type_mask, msg.vx,
+                                       msg.vy, msg.vz, msg.yaw)
+            elif t == "COMMAND_LONG":
+                if msg.command == mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and \
+                        int(msg.param1) == mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED \
+                        and msg.param2 > 0:
+                    self.telemetry_period_s = max(0.005, msg.param2 / 1e6)
+                result = self.model.on_command(now_s, msg.command,
+                                               [msg.param1, msg.param2, msg.param3, msg.param4,
+                                                msg.param5, msg.param6, msg.param7])
+                self.conn.mav.command_ack_send(msg.command, result)
+        self.model.tick(now_s)
+        for e in self.model.events:
+            log.warning("autopilot (%s): %s", self.model.kind, e)
+        self.model.events.clear()
+        if now_s - self.last_heartbeat_s >= 1.0:
+            self.last_heartbeat_s = now_s
+            self.conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR,
+                                         self.model.heartbeat_autopilot(),
+                                         self.model.base_mode(), self.model.custom_mode(),
+                                         mavutil.mavlink.MAV_STATE_ACTIVE)
+        if now_s - self.last_telemetry_s >= self.telemetry_period_s:
+            self.last_telemetry_s = now_s
+            self._telemetry(now_s, quad)
+
+    def _telemetry(self, now_s: float, quad: Quadcopter) -> None:
+        ms = int((now_s - (self.boot_s or 0.0)) * 1000)
+        x, y, z = mc.enu_to_ned(*(float(v) for v in quad.pos))
+        vx, vy, vz = mc.enu_to_ned(*(float(v) for v in quad.vel))
+        self.conn.mav.local_position_ned_send(ms, x, y, z, vx, vy, vz)
+        roll, pitch = float(quad.roll), -float(quad.pitch)  # FLU/ENU -> FRD/NED
+        self.conn.mav.attitude_send(ms, roll, pitch, mc.yaw_enu_to_ned(float(quad.yaw)),
+                                    0.0, 0.0, -float(quad.yaw_rate_rad_s))
+
+    def close(self) -> None:
+        self.conn.close()

@@ -1,0 +1,83 @@
+"""The bridge in the loop: sim -> sensors -> services -> planner -> bridge -> MAVLink -> sim."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import time
+
+import pytest
+
+from foam_common import messages as m
+from foam_common.bus import Bus
+from foam_common.config import load_config
+from tests.conftest import free_port
+from tests.integration.procs import Procs, wait_for
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+# the link, not the planner, is under test here: a modest speed (see the closing notes)
+LIDAR_ONLY = ["planner.w_camera=0", "planner.w_lidar=1", "sim.t_max_s=60", "sim.speed_m_s=3"]
+
+
+def udp_pair() -> tuple[str, str]:
+    port = free_port()
+    return f"udpin:127.0.0.1:{port}", f"udpout:127.0.0.1:{port}"
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_the_bridge_flies_the_pole_world_through_the_sim_autopilot(router_endpoint, tmp_path,
+                                                                    autopilot):
+    bridge_end, sim_end = udp_pair()
+    with Procs(router_endpoint, tmp_path, LIDAR_ONLY) as procs:
+        procs.start("lidar")
+        procs.start("planner")
+        procs.start("mavlink", "--connection", bridge_end, "--land-on-arrival")
+        sim = procs.start("sim", "--world", "pole", "--autopilot", autopilot, "--mavlink",
+                          sim_end, "--exit-after", "--result-json", str(tmp_path / "r.json"))
+        assert sim.wait(150) == 0, procs.log("sim")[-3000:] + procs.log("mavlink")[-3000:]
+        procs.procs.pop("sim")
+        log = procs.log("mavlink")
+    result = json.loads((tmp_path / "r.json").read_text())["result"]
+    assert result["outcome"] == "success"
+    want = "OFFBOARD" if autopilot == "px4" else "GUIDED"
+    assert f"autopilot: {autopilot}" in log and f"asking the autopilot for {want}" in log
+
+
+def test_planner_lost_then_bridge_lost(router_endpoint, tmp_path):
+    bridge_end, sim_end = udp_pair()
+    bus = Bus.open(load_config(overrides=[f"zenoh.connect={router_endpoint}"], env={}), "t")
+    links: list[tuple[float, m.LinkStatus]] = []
+    bus.subscribe(bus.keys.link, m.LinkStatus, lambda s, t: links.append((time.monotonic(), s)))
+    states: list[m.VehicleState] = []
+    bus.subscribe(bus.keys.state, m.VehicleState, lambda s, t: states.append(s))
+    try:
+        with Procs(router_endpoint, tmp_path, LIDAR_ONLY) as procs:
+            procs.start("lidar")
+            procs.start("planner")
+            procs.start("mavlink", "--connection", bridge_end)
+            procs.start("sim", "--world", "pole", "--autopilot", "px4", "--mavlink", sim_end)
+            assert wait_for(lambda: states and states[-1].mode == "OFFBOARD", 60)
+            time.sleep(1.0)
+            # WHEN the planner dies: hold setpoints within 0.3 s, then the hold request
+            killed = time.monotonic()
+            procs.stop("planner", signal.SIGKILL)
+            assert wait_for(lambda: any(s.link == "hold" for _, s in links), 5)
+            t_hold = next(t for t, s in links if s.link == "hold" and t > killed)
+            assert t_hold - killed <= 0.3 + 0.15  # the limit, plus one setpoint period
+            assert wait_for(lambda: any(s.link == "lost" for _, s in links), 5)
+            assert wait_for(lambda: states[-1].mode == "AUTO.LOITER", 5)
+            # WHEN the bridge dies mid-stream the autopilot's offboard-loss failsafe acts
+            procs.start("planner")
+            goal = bus.publisher(bus.keys.goal)  # a new planner needs the goal again
+            for _ in range(10):
+                time.sleep(0.5)
+                goal.put(m.Goal(time.time_ns(), 2, (30.0, 0.0, 2.0), 3.0, 1.0, (0.0, 0.0, 2.0)))
+            assert wait_for(lambda: states[-1].mode == "OFFBOARD", 30)
+            procs.stop("mavlink", signal.SIGKILL)
+            assert wait_for(lambda: "offboard lost" in procs.log("sim"), 10)
+            lost_after = float(re.search(r"offboard lost after ([0-9.]+) s",
+                                         procs.log("sim")).group(1))
+            assert 1.0 <= lost_after <= 1.0 + 0.1  # COM_OF_LOSS_T, one tick of slack
+    finally:
+        bus.close()
