@@ -29,7 +29,9 @@ from foam_common.keys import Keys, SimKeys
 from foam_common.runtime import Shutdown
 
 log = logging.getLogger("foam.up")
-SERVICES = ("camera", "lidar", "planner", "sim")
+SERVICES = ("camera", "lidar", "planner", "sim", "mavlink")
+DEFAULT_SERVICES = ("camera", "lidar", "planner", "sim")
+SIM_MAVLINK_PORT = 14550
 STOP_GRACE_S = 5.0
 RESTART_DELAY_S = 1.0
 
@@ -43,7 +45,8 @@ def console_script(name: str) -> list[str]:
     if found:
         return [found]
     modules = {"foam-camera": "services.camera.service", "foam-lidar": "services.lidar.service",
-               "foam-planner": "services.planner.service", "foam-sim": "sim.service"}
+               "foam-planner": "services.planner.service", "foam-sim": "sim.service",
+               "foam-mavlink": "services.mavlink_bridge.service"}
     return [sys.executable, "-m", modules[name]]
 
 
@@ -85,6 +88,9 @@ class Launcher:
         # refuse a bad configuration here, before any process starts
         self.cfg = load_config(args.config, self.overrides)
         self.services = [s.strip() for s in args.services.split(",") if s.strip()]
+        self.autopilot = getattr(args, "autopilot", None)
+        if self.autopilot and "mavlink" not in self.services:
+            self.services.append("mavlink")  # the bridge in the loop, as on the vehicle
         unknown = set(self.services) - set(SERVICES)
         if unknown:
             raise ConfigError(f"--services: {', '.join(sorted(unknown))} not among "
@@ -103,6 +109,11 @@ class Launcher:
             sets += ["--config", self.args.config]
         for name in self.services:
             argv = console_script(f"foam-{name}") + sets
+            if self.autopilot and name == "sim":
+                argv += ["--autopilot", self.autopilot, "--mavlink",
+                         f"udpout:127.0.0.1:{SIM_MAVLINK_PORT}"]
+            if self.autopilot and name == "mavlink":
+                argv += ["--connection", f"udpin:127.0.0.1:{SIM_MAVLINK_PORT}"]
             if name == "sim" and self.args.exit_after:
                 argv += ["--exit-after"]
                 if self.run_dir:
@@ -180,8 +191,12 @@ def add_up_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
     p.add_argument("--speed", type=float, default=4.5 if demo else None, help="[m/s]")
     p.add_argument("--seed", type=int, default=None, help="world seed")
     p.add_argument("--planner", default="foam", help="foam | paper | lidar-only | ...")
-    p.add_argument("--services", default=",".join(SERVICES),
-                   help=f"which to start (default {','.join(SERVICES)})")
+    p.add_argument("--services", default=",".join(DEFAULT_SERVICES),
+                   help=f"which to start, of {','.join(SERVICES)} (default "
+                        f"{','.join(DEFAULT_SERVICES)})")
+    p.add_argument("--autopilot", choices=["px4", "ardupilot"],
+                   help="the sim plays this autopilot over MAVLink, foam-mavlink in the loop "
+                        "(real time)")
     p.add_argument("--listen", help=f"the embedded router's endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--restart", action="store_true", help="restart a service that dies")
     p.add_argument("--realtime", action="store_true", help="the sim paces to the wall clock")

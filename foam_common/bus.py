@@ -169,9 +169,11 @@ class Bus:
         return cls(open_session(cfg.zenoh), Keys(cfg.vehicle_id), service, counters)
 
     # publishing
-    def publisher(self, key: str, express: bool = True) -> Publisher:
-        pub = self.session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.DROP, express=express)
+    def publisher(self, key: str, express: bool = True, lossless: bool = False) -> Publisher:
+        """Live streams drop what a congested link cannot carry (the newest wins);
+        ``lossless`` blocks instead, for data that must all arrive (a replayed log)."""
+        cc = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
+        pub = self.session.declare_publisher(key, congestion_control=cc, express=express)
         self._decls.append(pub)
         self.publishers.append(Publisher(pub, self.counters))
         return self.publishers[-1]

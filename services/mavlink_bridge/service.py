@@ -20,6 +20,7 @@ OFFBOARD_AFTER_S = 1.2  # PX4 wants setpoints streaming for more than a second f
 MODE_RETRY_S = 2.0
 OBSTACLE_PERIOD_S = 0.1
 MAV_RESULT_ACCEPTED = 0
+REPLAY_WAIT_S = 3.0  # before replaying, for a subscriber to the state to appear
 
 
 class BridgeService(Service):
@@ -34,7 +35,7 @@ class BridgeService(Service):
         self.decision: Latest[m.PlannerDecision] = self.bus.latest(self.keys.decision,
                                                                    m.PlannerDecision)
         self.scan: Latest[m.LidarScan] = self.bus.latest(self.keys.scan, m.LidarScan)
-        self.state_out = self.bus.publisher(self.keys.state)
+        self.state_out = self.bus.publisher(self.keys.state, lossless=self.cfg.bridge.replay)
         self.link_out = self.bus.publisher(self.keys.link)
         self.conn = None
         self._backoff = 0
@@ -262,6 +263,10 @@ class BridgeService(Service):
 
     def _replay_tick(self) -> None:
         """A recorded log as the link: publish its state, send nothing."""
+        if not hasattr(self, "_replay_t0"):  # a replay is over in moments: wait for a reader
+            end = time.monotonic() + REPLAY_WAIT_S
+            while not self.state_out.has_subscribers and time.monotonic() < end:
+                self.shutdown.wait(0.05)
         msg = self.conn.recv_match(type=["HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE"],
                                    blocking=False)
         if msg is None:
@@ -271,9 +276,9 @@ class BridgeService(Service):
         self.set_link("replay", f"replaying {self.cfg.bridge.connection}")
         stamp = getattr(msg, "_timestamp", None)
         rate = self.cfg.bridge.replay_rate
+        if not hasattr(self, "_replay_t0"):
+            self._replay_t0 = (stamp or 0.0, time.monotonic())
         if rate > 0 and stamp is not None:
-            if not hasattr(self, "_replay_t0"):
-                self._replay_t0 = (stamp, time.monotonic())
             due = self._replay_t0[1] + (stamp - self._replay_t0[0]) / rate
             self.shutdown.wait(max(0.0, due - time.monotonic()))
         t = msg.get_type()

@@ -81,3 +81,36 @@ def test_planner_lost_then_bridge_lost(router_endpoint, tmp_path):
             assert 1.0 <= lost_after <= 1.0 + 0.1  # COM_OF_LOSS_T, one tick of slack
     finally:
         bus.close()
+
+
+def test_a_recorded_log_replays_into_the_graph(router_endpoint, tmp_path):
+    # GIVEN a telemetry log (written with pymavlink, as MAVProxy writes .tlog files)
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    log = tmp_path / "flight.tlog"
+    with log.open("wb") as f:
+        class W:
+            def write(self, b: bytes) -> None:
+                f.write(int(time.time() * 1e6).to_bytes(8, "big") + b)
+
+        tx = mavlink2.MAVLink(W(), srcSystem=1, srcComponent=1)
+        for i in range(50):
+            tx.heartbeat_send(2, 12, 129, 6 << 16, 4)
+            tx.attitude_send(i * 20, 0.0, 0.0, 0.0, 0, 0, 0)
+            tx.local_position_ned_send(i * 20, float(i), 0.0, -2.0, 1.0, 0.0, 0.0)
+    bus = Bus.open(load_config(overrides=[f"zenoh.connect={router_endpoint}"], env={}), "t")
+    got: list[m.VehicleState] = []
+    bus.subscribe(bus.keys.state, m.VehicleState, lambda s, t: got.append(s))
+    try:
+        with Procs(router_endpoint, tmp_path) as procs:
+            p = procs.start("mavlink", "--connection", str(log), "--replay", "--rate", "0")
+            assert p.wait(30) == 0, procs.log("mavlink")
+            procs.procs.pop("mavlink")
+        # THEN its states came out in ENU, in order: north in NED is +y in ENU
+        assert wait_for(lambda: len(got) >= 45, 5), (len(got), got[:2])
+        ys = [s.position_enu_m[1] for s in got]
+        assert ys == sorted(ys) and ys[-1] == pytest.approx(49.0)
+        assert all(s.position_enu_m[2] == pytest.approx(2.0) for s in got)
+        assert got[-1].mode == "OFFBOARD" and got[-1].armed
+    finally:
+        bus.close()
