@@ -14,6 +14,9 @@ scans at 10 Hz and vehicle states at 100 Hz (an autopilot's rate), wall-clock st
   (client -> router -> client), against ``inproc_ms`` for the same encode + decode in one
   process.
 - ``command_age_ms_max``: the oldest perception behind any command.
+- ``bridge_ms_p50`` / ``p99``: a VelocityCommand published -> the matching
+  SET_POSITION_TARGET_LOCAL_NED bytes on the MAVLink link, with foam-mavlink between a
+  Zenoh publisher here and a stand-in autopilot here (heartbeats and telemetry on UDP).
 """
 
 from __future__ import annotations
@@ -143,6 +146,51 @@ def end_to_end(endpoint: str, seconds: float) -> dict:
             "command_age_ms_max": round(max(ages), 3) if ages else float("nan")}
 
 
+def bridge(endpoint: str, n: int = 300) -> dict:
+    from services.mavlink_bridge.wire import mavutil
+
+    port = 14000 + os.getpid() % 1000
+    env = {**os.environ, "FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": endpoint}
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "foam-mavlink"), "--connection",
+                             f"udpin:127.0.0.1:{port}", "--log-level", "WARNING"], env=env)
+    ap = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                    source_component=1)
+    cfg = load_config(overrides=[f"zenoh.connect={endpoint}"], env={})
+    bus = Bus.open(cfg, "bench-bridge")
+    pub = bus.publisher(bus.keys.command)
+    sent: dict[int, float] = {}
+    lat: list[float] = []
+    t_end = time.monotonic() + 3.0
+    while time.monotonic() < t_end:  # be an autopilot the bridge can find
+        ap.mav.heartbeat_send(2, 12, 129, 6 << 16, 4)
+        ap.mav.attitude_send(0, 0, 0, 0, 0, 0, 0)
+        ap.mav.local_position_ned_send(0, 0, 0, -2, 0, 0, 0)
+        ap.recv_match(blocking=False)
+        time.sleep(0.05)
+    for i in range(n):
+        speed = 1.0 + i * 0.01  # the speed tags the command
+        ap.mav.local_position_ned_send(0, 0, 0, -2, 0, 0, 0)
+        sent[i] = time.perf_counter()
+        pub.put(m.VelocityCommand(time.time_ns(), i, time.time_ns(), speed, 0.0, 0.0, 2.0,
+                                  False))
+        deadline = time.perf_counter() + 0.2
+        while time.perf_counter() < deadline:
+            msg = ap.recv_match(type="SET_POSITION_TARGET_LOCAL_NED", blocking=True,
+                                timeout=0.05)
+            if msg is not None and abs(math.hypot(msg.vx, msg.vy) - speed) < 0.004:
+                lat.append((time.perf_counter() - sent[i]) * 1e3)
+                break
+        if i % 10 == 0:
+            ap.mav.heartbeat_send(2, 12, 129, 6 << 16, 4)
+        time.sleep(0.02)
+    bus.close()
+    proc.terminate()
+    proc.wait(10)
+    ap.close()
+    return {"bridge_ms_p50": percentile(lat, 50), "bridge_ms_p99": percentile(lat, 99),
+            "bridge_samples": len(lat)}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--json")
@@ -151,7 +199,8 @@ def main() -> None:
     args = p.parse_args()
     router = open_session(router_config([args.endpoint]))
     try:
-        out = {**zenoh_hop(args.endpoint), **end_to_end(args.endpoint, args.seconds)}
+        out = {**zenoh_hop(args.endpoint), **end_to_end(args.endpoint, args.seconds),
+               **bridge(args.endpoint)}
     finally:
         router.close()
     out["machine"] = f"{platform.machine()}, {os.cpu_count()} cores"

@@ -67,6 +67,7 @@ class BridgeService(Service):
         self.state: m.VehicleState | None = None
         self.acks: dict[int, int] = {}
         self._state_seq = 0
+        self._command_version = 0
 
     # ------------------------------------------------------------ the link
 
@@ -129,13 +130,17 @@ class BridgeService(Service):
             return
         if not self.intervals_set:
             self._request_telemetry()
-        if now - self.last_setpoint_tx >= 1.0 / c.setpoint_hz:
+        _, version = self.command.take()
+        fresh = version != self._command_version  # a new command goes out at once ...
+        if fresh or now - self.last_setpoint_tx >= 1.0 / c.setpoint_hz:  # ... else the stream
+            self._command_version = version
             self.last_setpoint_tx = now
             self._setpoint(now)
         if c.obstacle_distance and now - self.last_obstacle_tx >= OBSTACLE_PERIOD_S:
             self.last_obstacle_tx = now
             self._obstacle_distance()
-        self.shutdown.wait(max(0.0, 1.0 / c.setpoint_hz - (time.monotonic() - now)) / 2)
+        self.command.new.clear()
+        self.command.new.wait(max(0.0, 1.0 / c.setpoint_hz - (time.monotonic() - now)) / 2)
 
     def _receive(self) -> None:
         for _ in range(200):
