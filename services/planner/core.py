@@ -63,9 +63,13 @@ BLOCKED_FREE_M = 1.2  # a corridor shorter than this is blocked at any speed
 STOP_TURN_RAD = math.radians(45.0)  # turn-in-place step when nothing is free
 STALL_WINDOW_S = 4.0  # escape: no progress for this long means stuck
 STALL_PROGRESS_M = 1.0
-ESCAPE_MAX_S = 20.0
+ESCAPE_MAX_S = 12.0
 ESCAPE_EXIT_GAIN_M = 1.0
 TURN_SLOWDOWN_MIN = 0.5  # speed factor at a 90 deg heading change
+FACE_GOAL_SPEED_M_S = 1.5  # the goal beyond the field of view: turn to it at this speed
+CREEP_AFTER_S = 2.0  # everything blocked this long: creep out ...
+CREEP_SPEED_M_S = 0.5  # ... at this speed ...
+CREEP_MIN_FREE_M = 0.6  # ... along the longest corridor if it is at least this long
 
 
 @dataclass(frozen=True)
@@ -167,6 +171,7 @@ class PlannerCore:
         self._start = np.zeros(2)
         self._seq = 0
         self._prev_course: float | None = None  # world course of the last choice
+        self._blocked_since_ns: int | None = None
         self._failsafe_sent = False
         self._progress: list[tuple[int, float]] = []
         self._escape_side = 0  # +1 left, -1 right, 0 off
@@ -291,6 +296,17 @@ class PlannerCore:
         if blocked.all():
             if self.stop_when_blocked:
                 self._prev_course = None
+                if self._blocked_since_ns is None:
+                    self._blocked_since_ns = now_ns
+                best = int(np.argmax(free))
+                if (now_ns - self._blocked_since_ns) / 1e9 > CREEP_AFTER_S and \
+                        free[best] >= CREEP_MIN_FREE_M:  # a pocket: creep out, slowly
+                    course = yaw + float(self.bearings[best])
+                    cmd = self._command(now_ns, source_ns, CREEP_SPEED_M_S, course, course,
+                                        altitude)
+                    return self._output(now_ns, cmd, "stop", sensors, "creeping out",
+                                        source_ns, p=p, blocked=blocked, chosen=best,
+                                        desired=desired, cap=CREEP_SPEED_M_S, dist=dist)
                 left = float(np.mean(np.minimum(free[: m // 2], 20.0)))
                 right = float(np.mean(np.minimum(free[m // 2 + 1:], 20.0)))
                 turn = STOP_TURN_RAD if left >= right else -STOP_TURN_RAD
@@ -299,11 +315,20 @@ class PlannerCore:
                                     p=p, blocked=blocked, chosen=-1, desired=desired, cap=0.0,
                                     dist=dist)
             blocked = np.zeros(m, bool)
+        self._blocked_since_ns = None
         cost[blocked] = np.inf
         chosen = int(np.argmin(cost))
         bearing = float(heading[chosen])
         self._prev_course = yaw + bearing
         speed = float(v_sector[chosen])
+        if self.goal_directed and abs(desired_bearing) > half:
+            # the goal is beside or behind: flying on takes the vehicle away from it, so
+            # slow down and turn towards it (as far as the field of view reaches)
+            edge = int(sector_of_bearing(np.clip(desired_bearing, -half, half), m, self.hfov))
+            if not blocked[edge]:
+                chosen, bearing = edge, float(heading[edge])
+                self._prev_course = yaw + bearing
+            speed = min(speed, FACE_GOAL_SPEED_M_S)
         if self.speed_scaling:
             turn_factor = max(TURN_SLOWDOWN_MIN, math.cos(min(abs(bearing), math.pi / 2)))
             speed *= turn_factor
