@@ -22,10 +22,8 @@ scans at 10 Hz and vehicle states at 100 Hz (an autopilot's rate), wall-clock st
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
-import platform
 import subprocess
 import sys
 import threading
@@ -33,6 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from report import report
 
 from foam_common import messages as m
 from foam_common.bus import Bus, open_session, router_config
@@ -203,11 +202,7 @@ def main() -> None:
                **bridge(args.endpoint)}
     finally:
         router.close()
-    out["machine"] = f"{platform.machine()}, {os.cpu_count()} cores"
-    print(json.dumps(out, indent=2))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2))
+    report(out, args.json)
 
 
 if __name__ == "__main__":

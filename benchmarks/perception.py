@@ -16,16 +16,15 @@ camera pair is interleaved frame by frame so that load hits both alike.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
 import statistics
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
+from report import report
 
 from foam_common.config import load_config
 from foam_common.messages import Goal, LidarScan, SectorOccupancy, VehicleState
@@ -146,13 +145,9 @@ def main() -> None:
     args = p.parse_args()
     cv2.setNumThreads(1)  # one core, as the goals are stated
     out = {**bench_camera(textured_sequence(args.frames)), **bench_lidar(args.reps),
-           **bench_planner(args.reps),
-           "machine": f"{platform.machine()}, {os.cpu_count()} cores, OpenCV {cv2.__version__},"
-                      f" numpy {np.__version__}, cv2 threads 1"}
-    print(json.dumps(out, indent=2))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2))
+           **bench_planner(args.reps)}
+    report(out, args.json, f"{platform.machine()}, {os.cpu_count()} cores, OpenCV "
+                           f"{cv2.__version__}, numpy {np.__version__}, cv2 threads 1")
 
 
 if __name__ == "__main__":

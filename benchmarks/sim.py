@@ -11,13 +11,11 @@ lidar turn, and which renderer ran.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
-import platform
 import statistics
 import time
-from pathlib import Path
+
+from report import report
 
 from foam_common.config import load_config
 from foam_common.messages import VelocityCommand
@@ -72,11 +70,7 @@ def main() -> None:
     out: dict = {}
     for res in ("320x240", "640x480"):
         out.update(run(res, args.seconds))
-    out["machine"] = f"{platform.machine()}, {os.cpu_count()} cores"
-    print(json.dumps(out, indent=2))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2))
+    report(out, args.json)
 
 
 if __name__ == "__main__":

@@ -129,6 +129,7 @@ class Latest(Generic[T]):
         self._value: T | None = None
         self._arrived_ns = 0
         self._version = 0
+        self._taken = 0
         self.new = threading.Event()
 
     def put(self, value: T, arrived_ns: int) -> None:
@@ -145,6 +146,19 @@ class Latest(Generic[T]):
         """The value and a version number that grows with every put."""
         with self._lock:
             return self._value, self._version
+
+    def wait_newest(self, timeout_s: float, counters: Counters | None = None) -> T | None:
+        """Block up to ``timeout_s`` for a value not taken yet; the newest one wins and the
+        ones it superseded are counted as dropped."""
+        if not self.new.wait(timeout_s):
+            return None
+        self.new.clear()  # before taking: a value arriving now sets it again
+        with self._lock:
+            value, version = self._value, self._version
+            skipped, self._taken = version - self._taken - 1, version
+        if counters is not None and skipped > 0:
+            counters.add("dropped", skipped)
+        return value
 
     @property
     def arrived_ns(self) -> int:

@@ -51,12 +51,7 @@ def plot_episode(world: World, xy: np.ndarray, speed: np.ndarray, out: str | Pat
     if collision is not None:
         ax.plot(collision[0], collision[1], "rx", ms=14, mew=3, label="collision")
     ax.legend(loc="upper left", fontsize=8)
-    ax.set_title(title)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return _save(fig, ax, title, out)
 
 
 def plot_trajectories(world: World, runs: Sequence[tuple[np.ndarray, bool, str]],
@@ -68,6 +63,10 @@ def plot_trajectories(world: World, runs: Sequence[tuple[np.ndarray, bool, str]]
         ax.plot(xy[:, 0], xy[:, 1], color="tab:blue" if ok else "tab:red", lw=1, alpha=0.7)
         if not ok and len(xy):
             ax.plot(xy[-1, 0], xy[-1, 1], "rx", ms=8, mew=2)
+    return _save(fig, ax, title, out)
+
+
+def _save(fig: plt.Figure, ax: plt.Axes, title: str, out: str | Path) -> Path:
     ax.set_title(title)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

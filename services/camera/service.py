@@ -39,7 +39,6 @@ class CameraService(Service):
         self.frames = None
         if c.source == "zenoh":
             self.images: Latest[m.Image] = self.bus.latest(self.keys.image, m.Image)
-            self._seen = 0
             self.mode.set("zenoh", f"subscribed to {self.keys.image}")
         elif is_device(c.source):
             w, h = parse_resolution(c.resolution)
@@ -65,16 +64,9 @@ class CameraService(Service):
             self._tick_file()
 
     def _tick_zenoh(self) -> None:
-        if not self.images.new.wait(WAIT_S):
-            return
-        self.images.new.clear()
-        image, version = self.images.take()
-        if image is None:
-            return
-        if version > self._seen + 1:  # frames that arrived while we were busy
-            self.counters.add("dropped", version - self._seen - 1)
-        self._seen = version
-        self._perceive(image)
+        image = self.images.wait_newest(WAIT_S, self.counters)  # frames we were too busy for
+        if image is not None:
+            self._perceive(image)
 
     def _perceive(self, image: m.Image) -> None:
         try:

@@ -28,20 +28,12 @@ class LidarService(Service):
         self.state: Latest[m.VehicleState] = self.bus.latest(self.keys.state, m.VehicleState)
         self.scans: Latest[m.LidarScan] = self.bus.latest(self.keys.scan, m.LidarScan)
         self.out = self.bus.publisher(self.keys.lidar_occupancy)
-        self._seen = 0
         self.mode.set("zenoh", f"subscribed to {self.keys.scan}")
 
     def tick(self) -> None:
-        if not self.scans.new.wait(WAIT_S):
-            return
-        self.scans.new.clear()
-        scan, version = self.scans.take()
-        if scan is None:
-            return
-        if version > self._seen + 1:
-            self.counters.add("dropped", version - self._seen - 1)
-        self._seen = version
-        self.out.put(perceive_scan(self.core, scan, self.state.get()))
+        scan = self.scans.wait_newest(WAIT_S, self.counters)
+        if scan is not None:
+            self.out.put(perceive_scan(self.core, scan, self.state.get()))
 
 
 def add_args(p: argparse.ArgumentParser) -> None:

@@ -216,3 +216,24 @@ def test_without_a_goal_there_is_no_command():
     cfg = load_config(env={})
     out = PlannerCore(cfg.planner, M, FOV).step(T0, state(), None, None)
     assert out.command is None and out.decision.mode == "idle"
+
+
+def test_a_goal_beside_the_vehicle_means_slow_down_and_turn_to_it():
+    pl = planner()
+    pl.set_goal(Goal(T0, 1, (0.0, -20.0, 2.0), 4.5, 1.0, (0.0, 0.0, 2.0)), state())
+    out = pl.step(T0, state(), occ("camera", [1 / 9] * 9), occ("lidar", [0] * 9))
+    assert out.decision.chosen_sector == 8  # the rightmost: the goal is 90 deg right
+    assert out.command.speed_m_s <= 1.5
+    assert out.command.yaw_rad < 0
+
+
+def test_a_pocket_is_left_slowly_along_the_longest_corridor():
+    pl = planner()
+    free = [0.3] * 9
+    free[2] = 0.9  # nothing reaches the clearance, one corridor is a little longer
+    for k in range(80):  # 2.6 s of everything blocked
+        t = T0 + k * 33_333_333
+        out = pl.step(t, state(t), occ("camera", [1 / 9] * 9, t),
+                      occ("lidar", [1 / 9] * 9, t, free=free))
+    assert out.decision.reason == "creeping out"
+    assert out.decision.chosen_sector == 2 and out.command.speed_m_s == 0.5
