@@ -48,7 +48,10 @@ def test_a_two_seed_evaluation_over_two_planners(tmp_path):
 def test_the_same_seed_gives_the_same_numbers():
     t = Task("forest", 4.5, "lidar-only", 5, ("sim.t_max_s=15",))
     a, b = run_task(t), run_task(t)
-    assert a == b
+    wall = {"command_latency_ms_p50", "command_latency_ms_p99"}  # compute time: wall clock
+    assert {k: v for k, v in a.items() if k not in wall} == \
+        {k: v for k, v in b.items() if k not in wall}
+    assert len(a["trajectory"]) > 10
 
 
 @pytest.mark.parametrize("args, message", [
