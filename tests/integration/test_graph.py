@@ -108,14 +108,16 @@ def test_losing_the_camera_then_the_lidar_mid_flight(router_endpoint, tmp_path):
             # WHEN the camera is killed 1.5 s into the flight
             assert wait_for(lambda: rec.sim_ns > 1.5e9, 60)
             procs.stop("camera", 9)
+            killed_ns = rec.sim_ns  # the sim may have run on a little while the kill landed
             assert sim.wait(120) == 0, procs.log("sim")[-2000:]
             procs.procs.pop("sim")
         # THEN the planner flew lidar-only, slower, and the mission completed
         result = json.loads((tmp_path / "r1.json").read_text())["result"]
         assert result["outcome"] == "success"
-        after = [d for d in rec.decisions if d.stamp_ns > 2.5e9 and d.mode != "arrived"]
+        stale_ns = killed_ns + 0.5e9  # the camera's staleness limit (0.3 s) and a margin
+        after = [d for d in rec.decisions if d.stamp_ns > stale_ns and d.mode != "arrived"]
         assert after and all(d.sensors == "lidar-only" for d in after)
-        assert max(c.speed_m_s for c in rec.commands if c.stamp_ns > 2.5e9) <= 3.0 + 1e-9
+        assert max(c.speed_m_s for c in rec.commands if c.stamp_ns > stale_ns) <= 3.0 + 1e-9
 
         rec.decisions.clear()
         rec.commands.clear()

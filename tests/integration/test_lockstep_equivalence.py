@@ -16,7 +16,8 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 @pytest.mark.parametrize("world, seed", [("pole", 0), ("forest", 2)])
 def test_services_and_inproc_fly_the_same_trajectory(router_endpoint, tmp_path, world, seed):
-    overrides = ["sim.t_max_s=20"]
+    # a lockstep wait that times out (a loaded machine) would break the equality: be patient
+    overrides = ["sim.t_max_s=20", "sim.lockstep_timeout_s=20"]
     with Procs(router_endpoint, tmp_path, overrides) as procs:
         for name in ("camera", "lidar", "planner"):
             procs.start(name)
