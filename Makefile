@@ -26,7 +26,7 @@ test-fast: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/perception.py --json runs/bench/perception.json
-	$(BIN)/python benchmarks/sim.py --json runs/bench/sim.json
+	$(BIN)/python benchmarks/simulator.py --json runs/bench/sim.json
 	$(BIN)/python benchmarks/latency.py --json runs/bench/latency.json
 
 lint: $(STAMP)

@@ -3,8 +3,10 @@
     python benchmarks/latency.py [--json PATH] [--seconds 60]
 
 An embedded router runs in this process; foam-camera, foam-lidar and foam-planner run as
-their own processes. This process plays the drivers: 640x480 images at 30 Hz, lidar
-scans at 10 Hz and vehicle states at 100 Hz (an autopilot's rate), wall-clock stamped.
+their own processes. This process plays the drivers: 640x480 images at 30 Hz, each with a
+lidar scan of the same stamp (a command carries the stamp of its *oldest* input, so the
+scan must not be older than the image), and vehicle states at 100 Hz (an autopilot's
+rate), all wall-clock stamped.
 
 - ``e2e_ms_p50`` / ``e2e_ms_p99``: image stamp -> the first VelocityCommand whose
   perception includes that image (its ``source_stamp_ns`` reaches the image stamp),
@@ -110,7 +112,7 @@ def end_to_end(endpoint: str, seconds: float) -> dict:
                       interpolation=cv2.INTER_NEAREST)
     pubs[k.goal].put(m.Goal(time.time_ns(), 1, (1e5, 0.0, 2.0), 4.5, 1.0, None))
     start = time.monotonic()
-    next_img = next_scan = next_state = start
+    next_img = next_state = start
     seq = 0
     while time.monotonic() - start < seconds:
         now = time.monotonic()
@@ -119,10 +121,6 @@ def end_to_end(endpoint: str, seconds: float) -> dict:
             seq += 1
             pubs[k.state].put(m.VehicleState(time.time_ns(), seq, (0.0, 0.0, 2.0),
                                              (4.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, True, "X"))
-        if now >= next_scan:
-            next_scan += 0.1
-            pubs[k.scan].put(m.LidarScan(time.time_ns(), seq, -math.pi, 2 * math.pi / 920,
-                                         40.0, np.full(920, 15.0, np.float32)))
         if now >= next_img:
             next_img += 1 / 30
             off = int((now - start) * 60) % 80
@@ -132,8 +130,10 @@ def end_to_end(endpoint: str, seconds: float) -> dict:
                 pending.append(stamp)
             pubs[k.image].put(m.Image(stamp, seq, W, H, "mono8", frame.tobytes(),
                                       math.pi / 2))
+            pubs[k.scan].put(m.LidarScan(stamp, seq, -math.pi, 2 * math.pi / 920, 40.0,
+                                         np.full(920, 15.0, np.float32)))
             image_sent[stamp] = now
-        time.sleep(max(0.0, min(next_state, next_scan, next_img) - time.monotonic()))
+        time.sleep(max(0.0, min(next_state, next_img) - time.monotonic()))
     time.sleep(0.5)
     bus.close()
     for p in procs:

@@ -1,6 +1,6 @@
 """Simulator speed: real-time factor in lockstep with a scripted controller.
 
-    python benchmarks/sim.py [--json PATH] [--seconds S]
+    python benchmarks/simulator.py [--json PATH] [--seconds S]
 
 On the forest world, camera at 30 Hz + lidar (920 beams) at 10 Hz + physics at 240 Hz,
 flown by a scripted weave (no perception, so the figure is the sim's own cost):
