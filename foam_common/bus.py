@@ -262,9 +262,6 @@ class Publisher:
         self._pub.put(encode(msg))
         self._counters.add("published")
 
-    def put_raw(self, payload: bytes) -> None:
-        self._pub.put(payload)
-
     @property
     def has_subscribers(self) -> bool:
         """Whether Zenoh knows a matching subscriber (a client drops puts until it does)."""

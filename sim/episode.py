@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -242,14 +241,3 @@ def deviation_from_line(xy: np.ndarray, start: np.ndarray, goal: np.ndarray) -> 
 
 def path_ratio(path_length_m: float, straight_m: float) -> float:
     return path_length_m / straight_m if straight_m > 1e-9 else 0.0
-
-
-class WallClock:
-    """Measures real-time factor over an episode."""
-
-    def __init__(self) -> None:
-        self.start = time.perf_counter()
-
-    def rtf(self, sim_s: float) -> float:
-        wall = time.perf_counter() - self.start
-        return sim_s / wall if wall > 0 else 0.0

@@ -180,9 +180,6 @@ class Setpoint:
     type_mask: int = MASK_VELOCITY_YAW
 
 
-LINK_STATES = ("waiting", "streaming", "hold", "lost")
-
-
 @dataclass(frozen=True)
 class Decision:
     """Per setpoint tick: what to send, and which state the link is in."""

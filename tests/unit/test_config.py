@@ -82,3 +82,19 @@ def test_planner_presets_are_valid_and_unknown_names_are_refused():
         load_config(overrides=list(planner_preset(name)), env={})
     with pytest.raises(ConfigError, match="planner 'best': must be one of"):
         planner_preset("best")
+
+
+def test_the_rate_loop_keeps_its_period_and_stops_on_shutdown():
+    import time
+
+    from foam_common.runtime import RateLoop, Shutdown
+
+    stop = Shutdown(install=False)
+    loop = RateLoop(50.0, stop)
+    t0 = time.monotonic()
+    ticks = 0
+    while loop.sleep() and ticks < 10:
+        ticks += 1
+    assert ticks == 10 and time.monotonic() - t0 >= 0.18  # 10 periods of 20 ms
+    stop.set()
+    assert loop.sleep() is False
