@@ -37,6 +37,8 @@ from sim.worlds import build_world
 IDLE_WAIT_S = 0.1
 GOAL_RETRIES = 100  # ticks of 50 ms for the planner to take the goal at the start
 SERVICE_WAIT_S = 20.0  # at most this long for the services to come up before an episode
+SETTLE_S = 1.0  # then this long for the routes between them to settle
+FIRST_ANSWER_S = 1.0  # tick 0: a sensor message unanswered this long is sent again
 
 
 class Answers:
@@ -148,6 +150,10 @@ class SimService(Service):
             if all(status.get(n, {}).get("outputs_matched") for n in routes if n in a.alive):
                 break
             time.sleep(0.05)
+        if not self.episodes_done:
+            # routes reported ready can still be settling between other sessions; a lost
+            # first answer would cost a lockstep timeout and the run's determinism
+            time.sleep(SETTLE_S)
         self.log.info("services alive: %s", ", ".join(sorted(a.alive)) or "none")
         return ok
 
@@ -189,9 +195,20 @@ class SimService(Service):
         if lockstep:
             need_cam = image is not None and "camera" in a.alive
             need_lidar = scan is not None and "lidar" in a.alive
-            if not a.wait(lambda: (not need_cam or a.camera_ns >= t or "camera" not in a.alive)
-                          and (not need_lidar or a.lidar_ns >= t or "lidar" not in a.alive),
-                          timeout):
+            def answered() -> bool:
+                return (not need_cam or a.camera_ns >= t or "camera" not in a.alive) and \
+                    (not need_lidar or a.lidar_ns >= t or "lidar" not in a.alive)
+
+            if ep.tick == 0 and not a.wait(answered, FIRST_ANSWER_S):
+                # the very first message can meet a route still forming: send it again
+                # (logged: a service that had got it processes that frame twice)
+                self.log.warning("tick 0: no answer within %.1f s, sending again", FIRST_ANSWER_S)
+                self.counters.add("resent")
+                if image is not None and a.camera_ns < t:
+                    self.image_out.put(image)
+                if scan is not None and a.lidar_ns < t:
+                    self.scan_out.put(scan)
+            if not a.wait(answered, timeout):
                 self.counters.add("perception_timeouts")
                 self.log.warning("tick %d: perception silent for %.1f s", ep.tick, timeout)
         state = ep.state()
