@@ -27,7 +27,7 @@ def run(resolution: str, seconds: float) -> dict:
     cfg = load_config(overrides=[f"sim.camera_resolution={resolution}", "sim.t_max_s=1000"],
                       env={}).sim
     ep = Episode(build_world("forest", 0), cfg)
-    cam_ms, lidar_ms = [], []
+    cam_ms, lidar_ms, physics_ms = [], [], []
     try:
         t0 = time.perf_counter()
         for k in range(int(seconds * cfg.control_hz)):
@@ -49,8 +49,10 @@ def run(resolution: str, seconds: float) -> dict:
                 ep.camera_on = True
             course = 0.3 * math.sin(k / 20)
             ep.apply(VelocityCommand(ep.time_ns, k, ep.time_ns, 3.0, course, course, 2.0, False))
+            a = time.perf_counter()
             for _ in range(ep.substeps):  # physics only: a weave may touch a tree, fly on
                 ep.quad.step()
+            physics_ms.append((time.perf_counter() - a) * 1e3 / ep.substeps)
             ep.tick += 1
             ep.time_ns = ep.tick * ep.control_ns
         wall = time.perf_counter() - t0
@@ -59,7 +61,9 @@ def run(resolution: str, seconds: float) -> dict:
         ep.close()
     return {f"rtf_{resolution}": round(seconds / wall, 3),
             f"camera_frame_ms_median_{resolution}": round(statistics.median(cam_ms), 2),
-            "lidar_turn_ms_median": round(statistics.median(lidar_ms), 2), "renderer": renderer}
+            "lidar_turn_ms_median": round(statistics.median(lidar_ms), 2),
+            "physics_step_ms_median": round(statistics.median(physics_ms), 3),
+            "renderer": renderer}
 
 
 def main() -> None:

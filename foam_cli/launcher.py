@@ -224,16 +224,18 @@ def _start(args: argparse.Namespace) -> tuple[Launcher, object]:
     return launcher, router
 
 
-def run_up(args: argparse.Namespace) -> int:
-    launcher, router = _start(args)
-    code = 0
+def _run(launcher: Launcher, session: object) -> int:
+    """Spawn, watch until done, stop every child, close the router's session."""
     try:
         launcher.spawn_all()
-        code = launcher.watch()
+        return launcher.watch()
     finally:
         launcher.stop_all()
-        router.close()  # type: ignore[attr-defined]
-    return code
+        session.close()  # type: ignore[attr-defined]
+
+
+def run_up(args: argparse.Namespace) -> int:
+    return _run(*_start(args))
 
 
 def run_demo(args: argparse.Namespace) -> int:
@@ -248,14 +250,7 @@ def run_demo(args: argparse.Namespace) -> int:
           f"logs in {launcher.run_dir}", flush=True)
     watcher = Bus(router, Keys(cfg.vehicle_id), "demo")  # type: ignore[arg-type]
     progress = Progress(watcher)
-    code = 1
-    try:
-        launcher.spawn_all()
-        code = launcher.watch()
-    finally:
-        launcher.stop_all()
-        watcher.close()
-    return _report(launcher, progress, code)
+    return _report(launcher, progress, _run(launcher, watcher))  # closing it closes the router
 
 
 def _report(launcher: Launcher, progress: Progress, code: int) -> int:

@@ -21,6 +21,7 @@ import json
 import logging
 import os
 import sys
+import types
 import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -269,8 +270,7 @@ def resolve_switch(value: bool | None, mode: str) -> bool:
 def _parse(where: str, tp: Any, raw: Any) -> Any:
     """A value from TOML (typed) or from a string (env, command line) into ``tp``."""
     origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)) and \
-            type(None) in args:
+    if origin in (typing.Union, types.UnionType) and type(None) in args:
         if raw is None or (isinstance(raw, str) and raw.strip().lower() in ("auto", "")):
             return None
         return _parse(where, next(a for a in args if a is not type(None)), raw)

@@ -36,9 +36,6 @@ IMAGE_ENCODINGS = ("mono8", "jpeg")
 
 def spec(**kw: Any) -> Any:
     """A dataclass field carrying its validation schema for the codec."""
-    default = kw.pop("default", None)
-    if default is not None:
-        return field(default=default, metadata=kw)
     return field(metadata=kw)
 
 

@@ -6,7 +6,6 @@ import logging
 import signal
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -124,15 +123,12 @@ class Counters:
 class Transitions:
     """Logs a mode change once (not every tick) and remembers the current mode."""
 
-    def __init__(self, logger: logging.Logger, initial: str,
-                 on_change: Callable[[str, str, str], None] | None = None) -> None:
-        self.logger, self.mode, self.on_change = logger, initial, on_change
+    def __init__(self, logger: logging.Logger, initial: str) -> None:
+        self.logger, self.mode = logger, initial
 
     def set(self, mode: str, reason: str = "") -> bool:
         if mode == self.mode:
             return False
         self.logger.warning("mode %s -> %s%s", self.mode, mode, f": {reason}" if reason else "")
-        old, self.mode = self.mode, mode
-        if self.on_change:
-            self.on_change(old, mode, reason)
+        self.mode = mode
         return True

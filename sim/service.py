@@ -110,7 +110,6 @@ class SimService(Service):
             k.health_all, on_health, history=True)
         self.episode: Episode | None = None
         self.episodes_done = 0
-        self.results: list[dict] = []
         args = self.args
         self.max_episodes = getattr(args, "episodes", 1) if args else 1
         self.exit_after = bool(getattr(args, "exit_after", False)) if args else False
@@ -309,7 +308,6 @@ class SimService(Service):
                   "trajectory": [[s.t_s, s.x_m, s.y_m, s.z_m, s.speed_m_s, s.yaw_rad]
                                  for s in ep.trace.samples],
                   "world": ep.world.name, "world_seed": ep.world.seed, "real_time_factor": rtf}
-        self.results.append(record)
         if out:
             Path(out).parent.mkdir(parents=True, exist_ok=True)
             Path(out).write_text(json.dumps(record, default=str))

@@ -127,12 +127,12 @@ class CameraCore:
 
     # ------------------------------------------------------------ flow per mode
 
-    def _flow_paper(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-        """Detect in f_k, track back through the stored frames; (points, mean step, steps)."""
+    def _flow_paper(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Detect in f_k, track back through the stored frames; (points, mean step)."""
         pts = self._detect(frame, None, self.cfg.max_corners)
         steps = len(self._frames)
         if steps == 0 or len(pts) == 0:
-            return pts, np.zeros((len(pts), 2), np.float32), 0
+            return pts, np.zeros((len(pts), 2), np.float32)
         ok = np.ones(len(pts), bool)
         cur_img, cur = frame, pts
         for prev_img, _ in reversed(self._frames):
@@ -140,9 +140,9 @@ class CameraCore:
             ok &= good
             cur_img, cur = prev_img, nxt
         disp = (pts - cur) / steps  # mean forward displacement per frame
-        return pts[ok], disp[ok], steps
+        return pts[ok], disp[ok]
 
-    def _flow_tracked(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    def _flow_tracked(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.cfg
         n_hist = cfg.flow_frames + 1
         if self._frames and len(self._tracks):
@@ -167,9 +167,7 @@ class CameraCore:
         pts = self._tracks[live, -1]
         age = self._age[live]
         first = self._tracks[live, n_hist - 1 - age]  # position `age` frames ago
-        disp = (pts - first) / age[:, None]
-        steps = int(age.max()) if len(age) else 0
-        return pts, disp, steps
+        return pts, (pts - first) / age[:, None]
 
     # ------------------------------------------------------------ entry point
 
@@ -185,7 +183,7 @@ class CameraCore:
             self.reset()  # a resolution change invalidates every track
         dt_s = (stamp_ns - self._frames[-1][1]) / NS_PER_S if self._frames else 0.0
 
-        pts, disp, _ = self._flow_tracked(frame) if self.track else self._flow_paper(frame)
+        pts, disp = self._flow_tracked(frame) if self.track else self._flow_paper(frame)
         self._frames.append((frame, stamp_ns))
         self._frame_index += 1
 

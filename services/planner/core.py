@@ -220,19 +220,21 @@ class PlannerCore:
         altitude = goal.position_enu_m[2]
         cruise = goal.speed_m_s if goal.speed_m_s > 0 else cfg.speed_m_s
         yaw = state.yaw_rad
+        if cfg.mode == "straight":  # the floor of every comparison: no avoidance at all
+            p, blind, sensors = np.zeros(self.m), np.zeros(self.m, bool), "none"
+        else:
+            p, blind, sensors = fuse(camera, lidar, cfg.w_camera, cfg.w_lidar,
+                                     self.unknown_as_occupied)
         if dist <= goal.acceptance_radius_m:
             cmd = self._command(now_ns, source_ns, 0.0, yaw, yaw, altitude, hold=True)
-            return self._output(now_ns, cmd, "arrived", "fused", "within acceptance radius",
+            return self._output(now_ns, cmd, "arrived", sensors, "within acceptance radius",
                                 source_ns, dist=dist)
-
         goal_bearing = wrap_angle(math.atan2(*(goal_xy - pos)[::-1]) - yaw)
-        if cfg.mode == "straight":  # the floor of every comparison: no avoidance at all
+        if cfg.mode == "straight":
             cmd = self._command(now_ns, source_ns, cruise, yaw + goal_bearing,
                                 yaw + goal_bearing, altitude)
             return self._output(now_ns, cmd, "cruise", "none", "straight to the goal",
                                 source_ns, cap=cruise, dist=dist)
-        p, blind, sensors = fuse(camera, lidar, cfg.w_camera, cfg.w_lidar,
-                                 self.unknown_as_occupied and not self.paper)
         cap = cruise
         if sensors == "lidar-only" and cfg.w_camera > 0:
             cap = min(cap, cfg.lidar_only_speed_m_s)

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
 
@@ -48,9 +51,8 @@ def test_every_message_type_crosses_between_processes(router_endpoint, tmp_path)
             bus.subscribe(f"test/{i}", type(sample), lambda msg, t, i=i: got.setdefault(i, msg))
         time.sleep(0.3)
         proc = subprocess.Popen([sys.executable, "-c", code], cwd=str(tmp_path.parent),
-                                env={**__import__("os").environ,
-                                     "PYTHONPATH": str(__import__("pathlib").Path(
-                                         __file__).resolve().parents[2])})
+                                env={**os.environ,
+                                     "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
         # THEN each arrives decoded and equal
         assert wait_for(lambda: len(got) == len(SAMPLES), 15)
         proc.kill()
@@ -157,12 +159,12 @@ def test_malformed_payloads_on_every_input_key(router_endpoint, tmp_path):
     inputs = {"camera": [k.image, k.state], "lidar": [k.scan, k.state],
               "planner": [k.camera_occupancy, k.lidar_occupancy, k.state, k.goal]}
     junk = [b"", b"\x00\x01garbage", json.dumps({"v": 1}).encode(),
-            __import__("msgpack").packb({"v": 1, "type": "VehicleState", "stamp_ns": 1,
+            msgpack.packb({"v": 1, "type": "VehicleState", "stamp_ns": 1,
                                          "seq": 1, "position_enu_m": [float("nan"), 0, 0]}),
-            __import__("msgpack").packb({"v": 1, "type": "LidarScan", "stamp_ns": 1, "seq": 1,
+            msgpack.packb({"v": 1, "type": "LidarScan", "stamp_ns": 1, "seq": 1,
                                          "angle_min_rad": 0.0, "angle_increment_rad": 0.1,
                                          "range_max_m": 40.0, "ranges_m": b"\x00" * 7}),
-            __import__("msgpack").packb({"v": 1, "type": "SectorOccupancy", "stamp_ns": 1,
+            msgpack.packb({"v": 1, "type": "SectorOccupancy", "stamp_ns": 1,
                                          "seq": 1, "source": "lidar", "hfov_rad": 1.5,
                                          "occupancy": [0.5] * 9, "unknown": [False] * 8,
                                          "feature_count": [0] * 9,
@@ -220,7 +222,7 @@ def test_malformed_payloads_on_every_input_key(router_endpoint, tmp_path):
 
 def test_services_reconnect_after_a_router_restart(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router_cmd = [str(__import__("pathlib").Path(sys.executable).parent / "foam"), "router",
+    router_cmd = [str(Path(sys.executable).parent / "foam"), "router",
                   "--listen", endpoint]
     router = subprocess.Popen(router_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     bus = None

@@ -175,6 +175,9 @@ def test_arrival_holds_position():
     pl = planner()
     out = pl.step(T0, state(x=39.5), occ("camera", [0] * 9), occ("lidar", [0] * 9))
     assert out.decision.mode == "arrived" and out.command.hold
+    # and reports the sensors it is using, not a fixed "fused"
+    out = pl.step(T0, state(x=39.5), None, occ("lidar", [0] * 9))
+    assert out.decision.mode == "arrived" and out.decision.sensors == "lidar-only"
 
 
 # ------------------------------------------------ watchdogs
