@@ -107,7 +107,12 @@ class LidarConfig:
                                  lo=0.0, hi=5.0)
     corridor_half_width_m: float = opt(0.7, "half-width of the corridor for free_distance",
                                        lo=0.0, hi=10.0)
-    source: str = opt("zenoh", "zenoh | serial:/dev/ttyUSB0")
+    source: str = opt("zenoh", "zenoh = scans from the scan key | serial:/dev/ttyUSB0 = an "
+                      "RPLIDAR on that port (published on the scan key too)")
+    baud: int = opt(256000, "RPLIDAR baud rate (S1, A3: 256000; A1, A2: 115200)",
+                    choices=(115200, 256000, 1000000))
+    mount_yaw_deg: float = opt(0.0, "RPLIDAR: where its 0 deg points, counter-clockwise from "
+                               "the nose", lo=-360.0, hi=360.0)
 
 
 @dataclass(frozen=True)

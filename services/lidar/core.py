@@ -135,7 +135,9 @@ class LidarCore:
             return np.full(self.m, np.inf)
         along = self._dir[:, :1] * px + self._dir[:, 1:] * py  # (M, N)
         lateral = np.abs(self._dir[:, :1] * py - self._dir[:, 1:] * px)
-        hits = (lateral < hw) & (along > -hw)
+        # a return the disc moves away from (along <= 0) never stops it, even one already
+        # inside the disc: otherwise a tree within the half-width blocks every heading
+        hits = (lateral < hw) & (along > 0)
         contact = along - np.sqrt(np.maximum(hw * hw - lateral * lateral, 0.0))
         per_ray = np.where(hits, contact, np.inf).min(axis=1)
         per_sector = np.minimum(np.minimum(per_ray[0:-1:2], per_ray[1::2]), per_ray[2::2])

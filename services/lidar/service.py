@@ -1,4 +1,4 @@
-"""foam-lidar: scans in (the scan key), lidar occupancy out."""
+"""foam-lidar: scans in (the scan key or an RPLIDAR on a serial port), lidar occupancy out."""
 
 from __future__ import annotations
 
@@ -6,8 +6,10 @@ import argparse
 
 from foam_common import messages as m
 from foam_common.bus import Latest
+from foam_common.runtime import now_ns
 from foam_common.service import Service, service_main
 from services.lidar.core import LidarCore, perceive_scan
+from services.lidar.rplidar import ReconnectingRplidar, turn_to_ranges
 
 WAIT_S = 0.1
 
@@ -19,29 +21,64 @@ class LidarService(Service):
     sections = ("lidar",)
 
     def setup(self) -> None:
-        src = self.cfg.lidar.source
-        if src != "zenoh":
-            raise SystemExit(f"foam-lidar: lidar.source = {src!r}: this build reads scans from "
-                             f"Zenoh only ('zenoh'); hardware drivers publish on "
-                             f"{self.keys.scan}")
-        self.core = LidarCore(self.cfg.lidar)
+        c = self.cfg.lidar
+        self.core = LidarCore(c)
         self.state: Latest[m.VehicleState] = self.bus.latest(self.keys.state, m.VehicleState)
-        self.scans: Latest[m.LidarScan] = self.bus.latest(self.keys.scan, m.LidarScan)
         self.out = self.bus.publisher(self.keys.lidar_occupancy)
-        self.mode.set("zenoh", f"subscribed to {self.keys.scan}")
+        self.device: ReconnectingRplidar | None = None
+        if c.source == "zenoh":
+            self.scans: Latest[m.LidarScan] = self.bus.latest(self.keys.scan, m.LidarScan)
+            self.mode.set("zenoh", f"subscribed to {self.keys.scan}")
+        elif c.source.startswith("serial:") and len(c.source) > len("serial:"):
+            self.device = ReconnectingRplidar(c.source[len("serial:"):], c.baud)
+            self.scan_out = self.bus.publisher(self.keys.scan)
+            self.scan_seq = 0
+            self.mode.set("serial", f"RPLIDAR on {c.source[7:]} at {c.baud} baud")
+        else:
+            raise SystemExit(f"foam-lidar: lidar.source = {c.source!r}: allowed are 'zenoh' "
+                             f"and 'serial:/dev/PORT'")
+
+    def status(self) -> dict:
+        out = super().status()
+        if self.device is not None:
+            out["device"] = {**self.device.counters,
+                             "model": self.device.info.name if self.device.info else ""}
+        return out
 
     def tick(self) -> None:
-        scan = self.scans.wait_newest(WAIT_S, self.counters)
-        if scan is not None:
+        if self.device is None:
+            scan = self.scans.wait_newest(WAIT_S, self.counters)
+            if scan is not None:
+                self.out.put(perceive_scan(self.core, scan, self.state.get()))
+            return
+        for turn in self.device.poll():
+            angle_min, increment, ranges = turn_to_ranges(turn, self.cfg.lidar.mount_yaw_deg)
+            self.scan_seq += 1
+            info = self.device.info
+            scan = m.LidarScan(stamp_ns=now_ns(), seq=self.scan_seq, angle_min_rad=angle_min,
+                               angle_increment_rad=increment,
+                               range_max_m=info.range_max_m if info else 40.0, ranges_m=ranges)
+            self.scan_out.put(scan)
             self.out.put(perceive_scan(self.core, scan, self.state.get()))
+            self.counters.add("turns")
+        if self.device.driver is None:  # logged once per loss, and in the status
+            self.mode.set("device lost", self.device.last_error)
+        elif self.device.info is not None:
+            self.mode.set("serial", f"RPLIDAR {self.device.info.name} streaming")
+
+    def close(self) -> None:
+        if self.device is not None:
+            self.device.close()
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--source", help="zenoh (default)")
+    p.add_argument("--source", help="zenoh (default) | serial:/dev/ttyUSB0 (an RPLIDAR)")
+    p.add_argument("--baud", type=int, help="RPLIDAR baud rate (S1: 256000, A1/A2: 115200)")
 
 
 def overrides(args: argparse.Namespace) -> list[str]:
-    return [f"lidar.source={args.source}"] if args.source else []
+    out = [f"lidar.source={args.source}"] if args.source else []
+    return out + ([f"lidar.baud={args.baud}"] if args.baud else [])
 
 
 def main(argv: list[str] | None = None) -> int:
