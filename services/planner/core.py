@@ -172,6 +172,7 @@ class PlannerCore:
         self._seq = 0
         self._prev_course: float | None = None  # world course of the last choice
         self._blocked_since_ns: int | None = None
+        self._stop_turn_rad = STOP_TURN_RAD
         self._failsafe_sent = False
         self._progress: list[tuple[int, float]] = []
         self._escape_side = 0  # +1 left, -1 right, 0 off
@@ -300,6 +301,12 @@ class PlannerCore:
                 self._prev_course = None
                 if self._blocked_since_ns is None:
                     self._blocked_since_ns = now_ns
+                    # the side is chosen once per stop: re-choosing at every step between
+                    # two views that each favour the other side rocks the vehicle in place,
+                    # while turning on one way shows every heading within a full turn
+                    left = float(np.mean(np.minimum(free[: m // 2], 20.0)))
+                    right = float(np.mean(np.minimum(free[m // 2 + 1:], 20.0)))
+                    self._stop_turn_rad = STOP_TURN_RAD if left >= right else -STOP_TURN_RAD
                 best = int(np.argmax(free))
                 if (now_ns - self._blocked_since_ns) / 1e9 > CREEP_AFTER_S and \
                         free[best] >= CREEP_MIN_FREE_M:  # a pocket: creep out, slowly
@@ -309,9 +316,7 @@ class PlannerCore:
                     return self._output(now_ns, cmd, "stop", sensors, "creeping out",
                                         source_ns, p=p, blocked=blocked, chosen=best,
                                         desired=desired, cap=CREEP_SPEED_M_S, dist=dist)
-                left = float(np.mean(np.minimum(free[: m // 2], 20.0)))
-                right = float(np.mean(np.minimum(free[m // 2 + 1:], 20.0)))
-                turn = STOP_TURN_RAD if left >= right else -STOP_TURN_RAD
+                turn = self._stop_turn_rad
                 cmd = self._command(now_ns, source_ns, 0.0, yaw + turn, yaw + turn, altitude)
                 return self._output(now_ns, cmd, "stop", sensors, "no free sector", source_ns,
                                     p=p, blocked=blocked, chosen=-1, desired=desired, cap=0.0,

@@ -89,6 +89,17 @@ def test_free_distance_sees_a_pole_beside_the_corridor():
     assert math.isinf(occ.free_distance_m[0])
 
 
+def test_a_return_already_inside_the_corridor_blocks_only_headings_towards_it():
+    # a tree surface 0.4 m away, right and a little behind, closer than the 0.7 m
+    # half-width: the disc overlaps it already; moving away from it must still read free
+    r = empty_ranges()
+    r[beam(-100.0)] = 0.4
+    occ = core().process(scan(r))
+    assert math.isinf(occ.free_distance_m[0])  # the leftmost sector: away from it
+    assert math.isinf(occ.free_distance_m[4])  # straight on: it falls behind
+    assert occ.free_distance_m[8] == 0.0  # the rightmost: towards it
+
+
 def test_pitched_down_the_ground_is_filtered_but_real_obstacles_stay():
     # GIVEN a scan whose forward beams hit the ground 5.8 m ahead (2 m up, pitched 20 deg)
     pitch = math.radians(20)

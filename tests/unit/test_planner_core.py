@@ -240,3 +240,19 @@ def test_a_pocket_is_left_slowly_along_the_longest_corridor():
                       occ("lidar", [1 / 9] * 9, t, free=free))
     assert out.decision.reason == "creeping out"
     assert out.decision.chosen_sector == 2 and out.command.speed_m_s == 0.5
+
+
+def test_turning_in_place_keeps_one_side_until_something_opens():
+    # GIVEN everything blocked, the left a little freer at first, then the right
+    pl = planner()
+    turns = []
+    for k in range(20):
+        t = T0 + k * 33_333_333
+        free = [0.5] * 9
+        free[0 if k < 5 else 8] = 1.0  # what looks freer changes with the view
+        out = pl.step(t, state(t), occ("camera", [1 / 9] * 9, t),
+                      occ("lidar", [1 / 9] * 9, t, free=free))
+        assert out.decision.reason == "no free sector"
+        turns.append(out.command.yaw_rad)
+    # THEN it keeps turning left (positive), not rocking between the two views
+    assert all(y > 0 for y in turns)
