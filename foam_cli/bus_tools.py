@@ -24,6 +24,7 @@ from foam_common.bus import (
 )
 from foam_common.codec import DecodeError, decode
 from foam_common.runtime import Shutdown, now_ns
+from foam_common.service import WATCHDOG_PERIOD_S, SystemdNotifier
 
 # ---------------------------------------------------------------- router
 
@@ -37,19 +38,37 @@ def add_router_args(p: argparse.ArgumentParser) -> None:
 
 
 def run_router(args: argparse.Namespace) -> int:
-    zc = router_config(args.listen or [DEFAULT_ENDPOINT])
+    # a config file brings its own listen endpoints unless --listen overrides them
+    zc = router_config(args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT]))
     if args.zenoh_config:
         from dataclasses import replace
 
         zc = replace(zc, config_file=args.zenoh_config)
     shutdown = Shutdown()
+    notifier = SystemdNotifier()
     session = open_session(zc)
-    print(f"foam router: listening on {', '.join(zc.listen)} (Ctrl-C to stop)", flush=True)
+    print(f"foam router: listening on {', '.join(zc.listen) or args.zenoh_config} "
+          f"(Ctrl-C to stop)", flush=True)
+    notifier.ready()
     try:
-        shutdown.wait(1e9)
+        while not shutdown.requested:
+            notifier.alive()
+            shutdown.wait(WATCHDOG_PERIOD_S / 2)
     finally:
+        notifier.notify("STOPPING=1")
         session.close()
     return 0
+
+
+def router_main(argv: list[str] | None = None) -> int:
+    """``foam-router``: the same as ``foam router``, named like the services for systemd."""
+    from foam_common.runtime import setup_logging
+
+    p = argparse.ArgumentParser(prog="foam-router", description="the FOAM Zenoh router")
+    add_router_args(p)
+    args = p.parse_args(argv)
+    setup_logging(args.log_level)
+    return run_router(args)
 
 
 # ---------------------------------------------------------------- goto
@@ -89,6 +108,8 @@ def run_goto(args: argparse.Namespace) -> int:
 def add_status_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="one JSON object per service")
     p.add_argument("--timeout", type=float, default=2.0, help="[s]")
+    p.add_argument("--require", action="append", default=[], metavar="SERVICE",
+                   help="exit 1 unless this service is live (repeatable; a healthcheck)")
     add_session_args(p)
 
 
@@ -98,6 +119,10 @@ def run_status(args: argparse.Namespace) -> int:
         time.sleep(0.3)
         live = live_services(bus.session, bus.keys, args.timeout)
         status = {s["service"]: s for s in query_status(bus.session, bus.keys, args.timeout)}
+    missing = [name for name in args.require if name not in live]
+    if missing:
+        print(f"not live: {', '.join(missing)} (live: {', '.join(live) or 'none'})")
+        return 1
     if args.json:
         for name in live:
             print(json.dumps(status.get(name, {"service": name})))

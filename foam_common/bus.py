@@ -52,9 +52,14 @@ def zenoh_config(zc: ZenohConfig) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", json.dumps(zc.multicast_scouting))
     if zc.listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(zc.listen)))
-    connect = [e for e in zc.connect if e not in zc.listen]  # a router does not dial itself
+    connect = list(zc.connect or ([] if zc.config_file or zc.mode == "router"
+                                  else [DEFAULT_ENDPOINT]))
+    connect = [e for e in connect if e not in zc.listen]  # a router does not dial itself
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if zc.username:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(zc.username))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(_password(zc)))
     if zc.mode != "router":
         # keep retrying a router that is down or restarting instead of giving up
         conf.insert_json5("connect/exit_on_failure", "false")
@@ -62,9 +67,19 @@ def zenoh_config(zc: ZenohConfig) -> zenoh.Config:
     return conf
 
 
+def _password(zc: ZenohConfig) -> str:
+    if not zc.password_file:
+        raise ConfigError(f"zenoh.username = {zc.username!r} needs zenoh.password_file")
+    try:
+        return open(zc.password_file).read().strip()
+    except OSError as exc:
+        raise ConfigError(f"zenoh.password_file = {zc.password_file!r}: {exc.strerror}") from None
+
+
 def open_session(zc: ZenohConfig) -> zenoh.Session:
-    log.info("zenoh: opening a %s session (listen %s, connect %s)", zc.mode,
-             list(zc.listen) or "-", list(zc.connect) or "-")
+    log.info("zenoh: opening a %s session (listen %s, connect %s%s)", zc.mode,
+             list(zc.listen) or "-", list(zc.connect) or zc.config_file or DEFAULT_ENDPOINT,
+             f", user {zc.username}" if zc.username else "")
     return zenoh.open(zenoh_config(zc))
 
 

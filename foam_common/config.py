@@ -55,9 +55,13 @@ def opt(default: Any, help: str = "", **rules: Any) -> Any:
 @dataclass(frozen=True)
 class ZenohConfig:
     mode: str = opt("client", "session role", choices=("router", "peer", "client"))
-    connect: tuple[str, ...] = opt(("tcp/127.0.0.1:7447",), "endpoints to connect to")
+    connect: tuple[str, ...] = opt((), "endpoints to connect to (none: the config file's, "
+                                   "else tcp/127.0.0.1:7447)")
     listen: tuple[str, ...] = opt((), "endpoints to listen on (router/peer)")
-    config_file: str = opt("", "a zenoh JSON5 config file applied before the fields above")
+    config_file: str = opt("", "a zenoh JSON5 config file applied before the fields above "
+                           "(TLS: deploy/zenoh/secure/client.json5)")
+    username: str = opt("", "user/password authentication: this session's user")
+    password_file: str = opt("", "user/password authentication: a file holding the password")
     multicast_scouting: bool = opt(False, "multicast scouting (off: explicit endpoints only)")
 
 

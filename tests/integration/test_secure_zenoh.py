@@ -1,0 +1,186 @@
+"""The secured Zenoh network: a real router with deploy/zenoh/secure/router.json5 on loopback.
+
+Mutual TLS with certificates from deploy/zenoh/make_certs.py, user/password logins, and
+the access-control list: only the planner's commands reach the bridge, only the bridge's
+(or the sim's) state reaches the planner, and a wrong password or a missing client
+certificate cannot connect at all.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from foam_common import messages as m
+from foam_common.bus import Bus
+from foam_common.config import load_config
+from tests.conftest import REPO, free_port
+from tests.integration.procs import wait_for
+
+pytestmark = pytest.mark.integration
+
+SECURE = REPO / "deploy" / "zenoh" / "secure"
+
+
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory) -> dict:
+    """Certificates and passwords made by the shipped script, the shipped configs pointed
+    at them, and the router running as its own process (foam-router)."""
+    root = tmp_path_factory.mktemp("zenoh")
+    subprocess.run([sys.executable, str(REPO / "deploy" / "zenoh" / "make_certs.py"),
+                    "--out", str(root)], check=True, capture_output=True)
+    port = free_port()
+    for name in ("router.json5", "client.json5"):
+        text = (SECURE / name).read_text().replace("/etc/foam/zenoh", str(root))
+        text = text.replace("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}")
+        text = text.replace("tls/localhost:7447", f"tls/localhost:{port}")
+        (root / name).write_text(text)
+    exe = Path(sys.executable).parent / "foam-router"
+    log = open(root / "router.log", "wb")  # noqa: SIM115
+    router = subprocess.Popen([str(exe), "--zenoh-config", str(root / "router.json5")],
+                              stdout=log, stderr=subprocess.STDOUT)
+    time.sleep(1.5)
+    assert router.poll() is None, (root / "router.log").read_text()
+    yield {"root": root, "port": port}
+    router.terminate()
+    router.wait(10)
+    log.close()
+
+
+def login(secured: dict, user: str, password: str | None = None,
+          client_config: Path | None = None) -> Bus:
+    root = secured["root"]
+    pw_file = root / "passwords" / user
+    if password is not None:
+        pw_file = root / f"wrong-{user}"
+        pw_file.write_text(password)
+    cfg = load_config(overrides=[
+        f"zenoh.config_file={client_config or root / 'client.json5'}",
+        f"zenoh.username={user}", f"zenoh.password_file={pw_file}"], env={})
+    return Bus.open(cfg, user)
+
+
+def command(seq: int, speed: float) -> m.VelocityCommand:
+    return m.VelocityCommand(stamp_ns=time.time_ns(), seq=seq, source_stamp_ns=time.time_ns(),
+                             speed_m_s=speed, course_rad=0.0, yaw_rad=0.0, altitude_m=2.0,
+                             hold=False)
+
+
+def state(seq: int) -> m.VehicleState:
+    return m.VehicleState(time.time_ns(), seq, (1.0, 2.0, 2.0), (0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
+                          0.0, True, "OFFBOARD")
+
+
+def test_only_the_planner_commands_the_bridge(secured):
+    bridge = login(secured, "mavlink")
+    planner = login(secured, "planner")
+    intruder = login(secured, "ground")  # authenticated, but not the planner
+    got: list[m.VelocityCommand] = []
+    try:
+        bridge.subscribe(bridge.keys.command, m.VelocityCommand, lambda c, t: got.append(c))
+        from_planner = planner.publisher(planner.keys.command)
+        from_intruder = intruder.publisher(intruder.keys.command)
+        time.sleep(1.0)
+        for k in range(20):
+            from_intruder.put(command(1000 + k, 9.0))  # the intruder's: 9 m/s
+            from_planner.put(command(k, 1.0))
+            time.sleep(0.05)
+        assert wait_for(lambda: len(got) >= 15, 5)
+        time.sleep(0.5)
+        assert {c.speed_m_s for c in got} == {1.0}  # every one the planner's, none other
+    finally:
+        for b in (bridge, planner, intruder):
+            b.close()
+
+
+def test_only_the_bridge_and_sim_put_the_state(secured):
+    planner = login(secured, "planner")
+    bridge = login(secured, "mavlink")
+    camera = login(secured, "camera")
+    got: list[m.VehicleState] = []
+    try:
+        planner.subscribe(planner.keys.state, m.VehicleState, lambda s, t: got.append(s))
+        pubs = {"mavlink": bridge.publisher(bridge.keys.state),
+                "camera": camera.publisher(camera.keys.state)}
+        time.sleep(1.0)
+        for k in range(20):
+            pubs["camera"].put(state(1000 + k))
+            pubs["mavlink"].put(state(k))
+            time.sleep(0.05)
+        assert wait_for(lambda: len(got) >= 15, 5)
+        time.sleep(0.5)
+        assert all(s.seq < 1000 for s in got)
+        # and everyone may still publish what their role is for: the camera its occupancy
+        occ: list = []
+        planner.subscribe(planner.keys.camera_occupancy, m.SectorOccupancy,
+                          lambda o, t: occ.append(o))
+        cam_pub = camera.publisher(camera.keys.camera_occupancy)
+        time.sleep(1.0)
+        sample = m.SectorOccupancy(1, 1, "camera", 1.57, (1.0,) + (0.0,) * 8, (False,) * 9,
+                                   (5,) * 9, (float("inf"),) * 9, (float("inf"),) * 9)
+        for _ in range(10):
+            cam_pub.put(sample)
+            time.sleep(0.05)
+        assert wait_for(lambda: len(occ) >= 5, 5)
+    finally:
+        for b in (planner, bridge, camera):
+            b.close()
+
+
+def _cannot_open(secured: dict, code: str) -> str:
+    """Open a session in a child process (a refused one may retry forever in-process)."""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60, cwd=str(REPO))
+    return proc.stdout + proc.stderr
+
+
+def test_a_wrong_password_cannot_connect(secured):
+    root = secured["root"]
+    (root / "bad").write_text("not-the-password")
+    code = (
+        "import zenoh, json\n"
+        "from foam_common.bus import zenoh_config\n"
+        "from foam_common.config import load_config\n"
+        f"cfg = load_config(overrides=['zenoh.config_file={root / 'client.json5'}',\n"
+        f"    'zenoh.username=planner', 'zenoh.password_file={root / 'bad'}'], env={{}}).zenoh\n"
+        "conf = zenoh_config(cfg)\n"
+        "conf.insert_json5('connect/timeout_ms', '3000')\n"
+        "conf.insert_json5('connect/exit_on_failure', 'true')\n"
+        "try:\n"
+        "    s = zenoh.open(conf)\n"
+        "    print('OPENED', json.dumps(len(list(s.info.routers_zid()))))\n"
+        "except Exception as e:\n"
+        "    print('REFUSED', type(e).__name__)\n")
+    out = _cannot_open(secured, code)
+    assert "REFUSED" in out or "OPENED 0" in out, out
+    # the right password, same code path: connects to the router
+    good = code.replace(str(root / "bad"), str(root / "passwords" / "planner"))
+    assert "OPENED 1" in _cannot_open(secured, good)
+
+
+def test_a_client_without_a_certificate_cannot_connect(secured):
+    root = secured["root"]
+    conf = json.loads(json.dumps({"mode": "client"}))
+    conf["connect"] = {"endpoints": [f"tls/localhost:{secured['port']}"]}
+    conf["transport"] = {"link": {"tls": {"root_ca_certificate": str(root / "certs/ca.pem")}}}
+    (root / "nocert.json5").write_text(json.dumps(conf))
+    code = (
+        "import zenoh, json\n"
+        f"conf = zenoh.Config.from_file({str(root / 'nocert.json5')!r})\n"
+        "conf.insert_json5('transport/auth/usrpwd/user', json.dumps('planner'))\n"
+        f"conf.insert_json5('transport/auth/usrpwd/password', "
+        f"json.dumps(open({str(root / 'passwords/planner')!r}).read()))\n"
+        "conf.insert_json5('connect/timeout_ms', '3000')\n"
+        "conf.insert_json5('connect/exit_on_failure', 'true')\n"
+        "try:\n"
+        "    s = zenoh.open(conf)\n"
+        "    print('OPENED', json.dumps(len(list(s.info.routers_zid()))))\n"
+        "except Exception as e:\n"
+        "    print('REFUSED', type(e).__name__)\n")
+    out = _cannot_open(secured, code)
+    assert "REFUSED" in out or "OPENED 0" in out, out
