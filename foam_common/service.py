@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import logging
 import os
 import socket
@@ -105,8 +106,16 @@ def service_main(cls: type[Service], add_args: Callable[[argparse.ArgumentParser
     if add_args:
         add_args(parser)
     add_session_args(parser)
+    parser.add_argument("--check-config", action="store_true",
+                        help="validate the flags and configuration, print what this service "
+                             "would run with (JSON), and exit")
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
     cfg = exit_on_config_error(
         lambda: config_from_args(args, extra_overrides(args) if extra_overrides else ()))
+    if args.check_config:
+        sections = ("zenoh", *cls.sections)
+        print(json.dumps({"service": cls.name, "vehicle_id": cfg.vehicle_id,
+                          **{s: getattr(cfg, s).__dict__ for s in sections}}))
+        return 0
     return cls(cfg, args).run()

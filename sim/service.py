@@ -39,6 +39,7 @@ GOAL_RETRIES = 100  # ticks of 50 ms for the planner to take the goal at the sta
 SERVICE_WAIT_S = 20.0  # at most this long for the services to come up before an episode
 SETTLE_S = 1.0  # then this long for the routes between them to settle
 FIRST_ANSWER_S = 1.0  # tick 0: a sensor message unanswered this long is sent again
+LATE_FRAME_S = 0.05  # real time over MAVLink: this far behind the wall clock, skip a frame
 
 
 class Answers:
@@ -234,8 +235,14 @@ class SimService(Service):
             self.mode.set("flying", "over MAVLink")
         t_s = ep.time_ns / NS_PER_S
         ap.step(t_s, ep.quad)
-        # render and cast only for someone: the sim must keep up with the wall clock here
-        ep.camera_on = self.image_out.has_subscribers
+        # render and cast only for someone: the sim must keep up with the wall clock here.
+        # Its sensor stamps are sim time on the wall clock and the bridge stamps the state
+        # on the wall clock: a sim that fell behind would send every frame "late", which
+        # the planner rightly reads as a sensor fault. Behind, it drops frames instead.
+        behind_s = (time.monotonic() - self._wall0) - ep.time_ns / NS_PER_S
+        ep.camera_on = self.image_out.has_subscribers and behind_s < LATE_FRAME_S
+        if self.image_out.has_subscribers and not ep.camera_on:
+            self.counters.add("frames_skipped_late")
         ep.lidar_on = self.scan_out.has_subscribers
         if not self._goal_sent_to_planner and {"planner", "mavlink"} <= self.answers.alive:
             self._goal_sent_to_planner = True
