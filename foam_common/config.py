@@ -94,6 +94,8 @@ class CameraConfig:
     resolution: str = opt("640x480", "capture resolution WxH for a device")
     fps: float = opt(30.0, "capture rate for a device", lo=1.0, hi=240.0)
     publish_image: bool = opt(False, "also publish the raw image (for off-board perception)")
+    perceive: bool = opt(True, "compute the occupancy here (false: a capture-only driver that "
+                         "publishes images for perception on a ground station)")
     publish_image_hz: float = opt(10.0, "rate of the published raw image", lo=0.1, hi=240.0)
     publish_jpeg: bool = opt(False, "publish the raw image as JPEG")
 
@@ -365,6 +367,9 @@ def _cross_checks(cfg: FoamConfig) -> None:
     if cfg.bridge.command_lost_s <= cfg.bridge.command_stale_s:
         raise ConfigError(f"bridge.command_lost_s = {cfg.bridge.command_lost_s}: must exceed "
                           f"bridge.command_stale_s ({cfg.bridge.command_stale_s})")
+    if not cfg.camera.perceive and (cfg.camera.source == "zenoh" or not cfg.camera.publish_image):
+        raise ConfigError("camera.perceive = false: a capture-only camera needs a device or file "
+                          "camera.source and camera.publish_image = true")
     for where, res in (("camera.resolution", cfg.camera.resolution),
                        ("sim.camera_resolution", cfg.sim.camera_resolution)):
         parse_resolution(res, where)

@@ -83,7 +83,8 @@ class CameraService(Service):
                         height_px=gray.shape[0], encoding="mono8",
                         data=np.ascontiguousarray(gray).tobytes(),
                         hfov_rad=np.radians(self.cfg.camera.hfov_deg))
-        self._perceive(image)
+        if self.cfg.camera.perceive:
+            self._perceive(image)
         self._maybe_publish_image(image, gray)
 
     def _maybe_publish_image(self, image: m.Image, gray: np.ndarray) -> None:
@@ -137,6 +138,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--publish-image", action="store_true",
                    help="also publish the raw image (perception off-board)")
     p.add_argument("--jpeg", action="store_true", help="publish the raw image as JPEG")
+    p.add_argument("--capture-only", action="store_true",
+                   help="publish the images, perceive nothing (perception on a ground station)")
     p.add_argument("--camera-mode", choices=["paper", "foam"], help="camera.mode")
 
 
@@ -146,6 +149,8 @@ def overrides(args: argparse.Namespace) -> list[str]:
         out.append(f"camera.source={args.source}")
     if args.publish_image:
         out.append("camera.publish_image=true")
+    if args.capture_only:
+        out += ["camera.publish_image=true", "camera.perceive=false"]
     if args.jpeg:
         out.append("camera.publish_jpeg=true")
     if args.camera_mode:
