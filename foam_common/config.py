@@ -90,9 +90,12 @@ class CameraConfig:
                                 lo=0.0, hi=90.0)
     band_above_deg: float = opt(40.0, "keep features up to this far above the horizon",
                                 lo=0.0, hi=90.0)
-    source: str = opt("zenoh", "zenoh | /dev/videoN | device index | video file | image glob")
+    source: str = opt("zenoh", "zenoh | /dev/videoN | device index | gst:PIPELINE ! appsink | "
+                      "video file | image glob")
     resolution: str = opt("640x480", "capture resolution WxH for a device")
     fps: float = opt(30.0, "capture rate for a device", lo=1.0, hi=240.0)
+    exposure: float = opt(-1.0, "V4L2 exposure for a device, in its units (C930e: 3-2047 in "
+                          "100 us; -1 = the device's auto exposure)", lo=-1.0, hi=100000.0)
     publish_image: bool = opt(False, "also publish the raw image (for off-board perception)")
     perceive: bool = opt(True, "compute the occupancy here (false: a capture-only driver that "
                          "publishes images for perception on a ground station)")

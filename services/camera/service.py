@@ -42,7 +42,7 @@ class CameraService(Service):
             self.mode.set("zenoh", f"subscribed to {self.keys.image}")
         elif is_device(c.source):
             w, h = parse_resolution(c.resolution)
-            self.device = DeviceSource(c.source, w, h, c.fps)
+            self.device = DeviceSource(c.source, w, h, c.fps, c.exposure)
             self._backoff = 0
             self._next_open = 0.0
             self.mode.set("device")

@@ -1,4 +1,5 @@
-"""Where camera frames come from: a V4L2/UVC device, a video file, or an image glob.
+"""Where camera frames come from: a V4L2/UVC device, a GStreamer pipeline, a video file,
+or an image glob.
 
 Every source yields grayscale (H, W) uint8 frames. A device is opened through
 OpenCV's V4L2 backend with the requested resolution and rate; files keep their own
@@ -87,14 +88,36 @@ class FileSource:
         self.cap.release()
 
 
-class DeviceSource:
-    """A V4L2/UVC camera (``/dev/video0`` or an index)."""
+GST_PREFIX = "gst:"
+V4L2_MANUAL_EXPOSURE = 1  # V4L2_EXPOSURE_MANUAL; 3 is aperture priority (auto)
 
-    def __init__(self, spec: str, width: int, height: int, fps: float) -> None:
+
+def has_gstreamer() -> bool:
+    return any(line.strip().startswith("GStreamer:") and "YES" in line
+               for line in cv2.getBuildInformation().splitlines())
+
+
+class DeviceSource:
+    """A V4L2/UVC camera (``/dev/video0`` or an index), or a GStreamer pipeline
+    (``gst:...`` ending in ``appsink``; needs an OpenCV built with GStreamer, as JetPack's)."""
+
+    def __init__(self, spec: str, width: int, height: int, fps: float,
+                 exposure: float = -1.0) -> None:
         self.spec, self.width, self.height, self.fps = spec, width, height, fps
+        self.exposure = exposure
         self.cap: cv2.VideoCapture | None = None
 
     def open(self) -> None:
+        if self.spec.startswith(GST_PREFIX):
+            if not has_gstreamer():
+                raise SourceError("camera: a gst: pipeline needs OpenCV with GStreamer (the "
+                                  "opencv-python-headless wheel has none; see docs/deploy.md)")
+            cap = cv2.VideoCapture(self.spec[len(GST_PREFIX):], cv2.CAP_GSTREAMER)
+            if not cap.isOpened():
+                raise SourceError(f"camera: cannot start the pipeline {self.spec[4:]!r}")
+            self.cap = cap  # the pipeline fixes size and rate itself
+            log.info("camera pipeline open: %s", self.spec[len(GST_PREFIX):])
+            return
         target: int | str = int(self.spec) if self.spec.isdigit() else self.spec
         cap = cv2.VideoCapture(target, cv2.CAP_V4L2)
         if not cap.isOpened():
@@ -103,6 +126,12 @@ class DeviceSource:
         cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.height)
         cap.set(cv2.CAP_PROP_FPS, self.fps)
         cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the newest frame, not a queue of old ones
+        if self.exposure >= 0:  # a fixed exposure: auto exposure pumps the flow at edges
+            ok = cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, V4L2_MANUAL_EXPOSURE) and \
+                cap.set(cv2.CAP_PROP_EXPOSURE, self.exposure)
+            if not ok:
+                log.warning("camera %s: the device refused exposure %g; keeping its own",
+                            self.spec, self.exposure)
         self.cap = cap
         log.info("camera %s open at %dx%d %.0f fps", self.spec,
                  int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
@@ -124,4 +153,4 @@ class DeviceSource:
 
 
 def is_device(spec: str) -> bool:
-    return spec.isdigit() or spec.startswith("/dev/video")
+    return spec.isdigit() or spec.startswith(("/dev/video", GST_PREFIX))
