@@ -18,7 +18,15 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from foam_common.bus import Bus, add_session_args, config_from_args, exit_on_config_error
+import zenoh
+
+from foam_common.bus import (
+    DEFAULT_ENDPOINT,
+    Bus,
+    add_session_args,
+    config_from_args,
+    exit_on_config_error,
+)
 from foam_common.config import FoamConfig, log_effective
 from foam_common.runtime import Counters, Shutdown, Transitions, setup_logging
 
@@ -72,6 +80,11 @@ class Service:
         return {"mode": self.mode.mode,
                 "config": {s: getattr(self.cfg, s).__dict__ for s in self.sections}}
 
+    @classmethod
+    def preflight(cls, cfg: FoamConfig) -> None:
+        """Check what needs no bus (files, devices named in the config) before opening it;
+        raise SystemExit with a clear message."""
+
     def setup(self) -> None:
         """Declare publishers and subscribers."""
 
@@ -113,9 +126,17 @@ def service_main(cls: type[Service], add_args: Callable[[argparse.ArgumentParser
     setup_logging(args.log_level)
     cfg = exit_on_config_error(
         lambda: config_from_args(args, extra_overrides(args) if extra_overrides else ()))
+    cls.preflight(cfg)
     if args.check_config:
         sections = ("zenoh", *cls.sections)
         print(json.dumps({"service": cls.name, "vehicle_id": cfg.vehicle_id,
                           **{s: getattr(cfg, s).__dict__ for s in sections}}))
         return 0
-    return cls(cfg, args).run()
+    try:
+        service = cls(cfg, args)
+    except zenoh.ZError as exc:  # clients fail fast without a router: say so, plainly
+        where = ", ".join(cfg.zenoh.connect) or cfg.zenoh.config_file or DEFAULT_ENDPOINT
+        raise SystemExit(f"foam-{cls.name}: cannot open a Zenoh {cfg.zenoh.mode} session "
+                         f"({where}): {str(exc).split(' at /')[0]}. Is the router running "
+                         f"(foam router)?") from None
+    return service.run()

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from foam_common import messages as m
 from foam_common.bus import Latest
+from foam_common.config import FoamConfig
 from foam_common.runtime import NS_PER_S, now_ns
 from foam_common.service import Service, service_main
 from services.mavlink_bridge import core
@@ -23,11 +24,33 @@ MAV_RESULT_ACCEPTED = 0
 REPLAY_WAIT_S = 3.0  # before replaying, for a subscriber to the state to appear
 
 
+def load_signing_key(path: str) -> bytes:
+    """The MAVLink 2 signing key: 32 bytes written as 64 hex digits."""
+    try:
+        text = Path(path).read_text().strip()
+    except OSError as exc:
+        raise SystemExit(f"bridge.signing_key_file = {path!r}: {exc.strerror}") from None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise SystemExit(f"bridge.signing_key_file = {path!r}: must hold 64 hex digits "
+                         f"(32 bytes), e.g. from: python -c \"import secrets; "
+                         f"print(secrets.token_hex(32))\"")
+    return key
+
+
 class BridgeService(Service):
     """The MAVLink bridge."""
 
     name = "mavlink"
     sections = ("bridge",)
+
+    @classmethod
+    def preflight(cls, cfg: FoamConfig) -> None:
+        if cfg.bridge.signing_key_file:
+            load_signing_key(cfg.bridge.signing_key_file)
 
     def setup(self) -> None:
         self.command: Latest[m.VelocityCommand] = self.bus.latest(self.keys.command,
@@ -40,6 +63,8 @@ class BridgeService(Service):
         self.conn = None
         self._backoff = 0
         self._next_open = 0.0
+        key_file = self.cfg.bridge.signing_key_file
+        self.signing_key = load_signing_key(key_file) if key_file else None  # checked already
         self.reset_link()
         self._status_seq = 0
         self.link = "connecting"
@@ -85,12 +110,9 @@ class BridgeService(Service):
             self._next_open = time.monotonic() + delay
             self.set_link("connecting", f"{c.connection}: {exc}; retrying in {delay:.1f} s")
             return False
-        if c.signing_key_file:
-            key = bytes.fromhex(Path(c.signing_key_file).read_text().strip())
-            if len(key) != 32:
-                raise SystemExit(f"bridge.signing_key_file: {c.signing_key_file} must hold 32 "
-                                 f"bytes as hex, got {len(key)}")
-            conn.setup_signing(key, sign_outgoing=True)
+        if self.signing_key is not None:
+            # sign what we send; what arrives unsigned or wrongly signed becomes BAD_DATA
+            conn.setup_signing(self.signing_key, sign_outgoing=True)
         self.conn = conn
         self._backoff = 0
         self.set_link("waiting", f"{c.connection} open, waiting for a heartbeat")

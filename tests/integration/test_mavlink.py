@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import re
 import signal
+import subprocess
 import time
 
 import pytest
@@ -114,3 +115,63 @@ def test_a_recorded_log_replays_into_the_graph(router_endpoint, tmp_path):
         assert got[-1].mode == "OFFBOARD" and got[-1].armed
     finally:
         bus.close()
+
+
+def _signed_link(port: int, key: bytes | None):
+    """The autopilot's end of a UDP link, with a signing key or without."""
+    from services.mavlink_bridge.wire import mavutil
+
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                      source_component=1)
+    if key is not None:
+        conn.setup_signing(key, sign_outgoing=True)
+    return conn
+
+
+def _heartbeats_from_the_bridge(conn, seconds: float) -> list:
+    from services.mavlink_bridge.wire import mavutil
+
+    got, end = [], time.monotonic() + seconds
+    last_hb = 0.0
+    while time.monotonic() < end:
+        if time.monotonic() - last_hb > 0.5:  # an autopilot's heartbeat opens the udpin side
+            last_hb = time.monotonic()
+            conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR,
+                                    mavutil.mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0)
+        msg = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+        if msg is not None and msg.get_srcComponent() == 191:
+            got.append(msg)
+    return got
+
+
+def test_signing_the_bridge_signs_and_only_the_key_verifies(router_endpoint, tmp_path):
+    # GIVEN a bridge with a signing key
+    key = bytes(range(32))
+    (tmp_path / "mavlink.key").write_text(key.hex())
+    port = free_port()
+    with Procs(router_endpoint, tmp_path) as procs:
+        procs.start("mavlink", "--connection", f"udpin:127.0.0.1:{port}", "--set",
+                    f"bridge.signing_key_file={tmp_path / 'mavlink.key'}")
+        # THEN an autopilot with the key receives its messages signed, and verified
+        right = _signed_link(port, key)
+        got = _heartbeats_from_the_bridge(right, 4.0)
+        assert got and all(msg.get_signed() for msg in got)
+        assert "autopilot: px4" in procs.log("mavlink")  # our signed heartbeats got in
+        right.close()
+        # AND with another key none of them verifies
+        wrong = _signed_link(port, bytes(32))
+        assert _heartbeats_from_the_bridge(wrong, 3.0) == []
+        wrong.close()
+
+
+def test_a_bad_signing_key_file_stops_the_bridge_with_a_clear_error(tmp_path):
+    from tests.integration.procs import service_cmd
+
+    (tmp_path / "short.key").write_text("abcd")
+    for path, why in ((tmp_path / "short.key", "64 hex digits"),
+                      (tmp_path / "missing.key", "No such file")):
+        out = subprocess.run([*service_cmd("mavlink"), "--set",
+                              f"bridge.signing_key_file={path}"], capture_output=True, text=True,
+                             timeout=60)
+        assert out.returncode != 0 and why in out.stderr, out.stderr[-2000:]
+        assert "Traceback" not in out.stderr
