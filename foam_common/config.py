@@ -187,6 +187,8 @@ class SimConfig:
                          "a MAVLink autopilot for foam-mavlink",
                          choices=("none", "px4", "ardupilot"))
     mavlink: str = opt("udpout:127.0.0.1:14550", "the sim autopilot's MAVLink endpoint")
+    start_landed: bool = opt(False, "with an autopilot: start disarmed on the ground; the "
+                             "episode succeeds once landed and disarmed at the goal")
 
 
 @dataclass(frozen=True)
@@ -361,6 +363,9 @@ def _cross_checks(cfg: FoamConfig) -> None:
     if abs(cfg.planner.w_camera + cfg.planner.w_lidar - 1.0) > 1e-6:
         raise ConfigError(f"planner.w_camera + planner.w_lidar = "
                           f"{cfg.planner.w_camera + cfg.planner.w_lidar:g}: must be 1 (eq. 3)")
+    if cfg.sim.start_landed and cfg.sim.autopilot == "none":
+        raise ConfigError("sim.start_landed = true: needs sim.autopilot = px4 or ardupilot "
+                          "(someone must arm it and take off)")
     if cfg.sim.physics_hz % cfg.sim.control_hz:
         raise ConfigError(f"sim.physics_hz = {cfg.sim.physics_hz}: must be a multiple of "
                           f"sim.control_hz ({cfg.sim.control_hz})")

@@ -29,7 +29,7 @@ MAX_BEAMS = 16384
 MAX_IMAGE_BYTES = 8 * 1024 * 1024
 
 SENSOR_SOURCES = ("camera", "lidar")
-PLANNER_MODES = ("idle", "cruise", "avoid", "stop", "arrived", "failsafe")
+PLANNER_MODES = ("idle", "climb", "cruise", "avoid", "stop", "arrived", "failsafe")
 SENSOR_SETS = ("fused", "lidar-only", "camera-only", "none")
 IMAGE_ENCODINGS = ("mono8", "jpeg")
 

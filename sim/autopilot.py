@@ -28,6 +28,7 @@ log = logging.getLogger(__name__)
 PX4_OFFBOARD_LOSS_S = 1.0  # COM_OF_LOSS_T
 PX4_OFFBOARD_MIN_STREAM = 2  # setpoints seen before OFFBOARD is accepted
 ARDUPILOT_GUIDED_TIMEOUT_S = 3.0  # GUID_TIMEOUT
+LANDED_Z_M = 0.4  # below this and not climbing or sinking: on the ground (sphere r 0.3 m)
 MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = 0, 2, 3
 
 
@@ -50,6 +51,7 @@ class AutopilotModel:
         self.last_setpoint_s: float | None = None
         self.setpoints_seen = 0
         self.events: list[str] = []
+        self.takeoff_alt_m: float | None = None
 
     # heartbeat fields
     def custom_mode(self) -> int:
@@ -83,13 +85,23 @@ class AutopilotModel:
         if command == mavutil.mavlink.MAV_CMD_DO_SET_MODE:
             return self._set_mode(now_s, int(p[1]), int(p[2]))
         if command == mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] >= 0.5 and not self.armed:
+                self.events.append("armed")
             self.armed = p[0] >= 0.5
             return MAV_RESULT_ACCEPTED
         if command == mavutil.mavlink.MAV_CMD_NAV_LAND:
             self.mode = "AUTO.LAND" if self.kind == "px4" else "LAND"
             return MAV_RESULT_ACCEPTED
         if command == mavutil.mavlink.MAV_CMD_NAV_TAKEOFF:
-            return MAV_RESULT_ACCEPTED if self.armed else MAV_RESULT_DENIED
+            if not self.armed:
+                return MAV_RESULT_DENIED
+            # ArduPilot: climb in GUIDED to param 7 (relative altitude) before velocity
+            # setpoints count; PX4: AUTO.TAKEOFF to param 7 (AMSL; home is at 0 here)
+            self.takeoff_alt_m = float(p[6])
+            if self.kind == "px4":
+                self.mode = "AUTO.TAKEOFF"
+            self.events.append(f"taking off to {self.takeoff_alt_m:.1f} m")
+            return MAV_RESULT_ACCEPTED
         if command == mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             return MAV_RESULT_ACCEPTED
         return MAV_RESULT_UNSUPPORTED
@@ -135,7 +147,20 @@ class AutopilotModel:
         """The physics setpoint: follow the stream in OFFBOARD/GUIDED, else hold."""
         flying = self.mode in ("OFFBOARD", "GUIDED")
         yaw = quad.setpoint.yaw_rad
-        if flying and self.armed:
+        on_ground = quad.pos[2] < LANDED_Z_M and abs(float(quad.vel[2])) < 0.2
+        if self.armed and self.mode in ("AUTO.LAND", "LAND") and on_ground:
+            self.armed = False  # both disarm by themselves once landed
+            self.events.append("landed: disarmed")
+        quad.motors_on = self.armed
+        if not self.armed:
+            return Setpoint(0.0, 0.0, yaw, float(quad.pos[2]))
+        if self.takeoff_alt_m is not None:
+            if quad.pos[2] < self.takeoff_alt_m - 0.3:  # the takeoff runs first
+                return Setpoint(0.0, 0.0, yaw, self.takeoff_alt_m)
+            self.takeoff_alt_m = None
+            if self.mode == "AUTO.TAKEOFF":
+                self.mode = "AUTO.LOITER"
+        if flying:
             t = self.target
             if t.yaw_enu is not None:
                 yaw = t.yaw_enu
@@ -148,8 +173,9 @@ class AutopilotModel:
 class MavlinkAutopilot:
     """The model on a pymavlink link (the sim's end: udpout to the bridge, or udpin)."""
 
-    def __init__(self, kind: str, connection: str, system_id: int = 1) -> None:
-        self.model = AutopilotModel(kind)
+    def __init__(self, kind: str, connection: str, system_id: int = 1,
+                 start_landed: bool = False) -> None:
+        self.model = AutopilotModel(kind, armed=not start_landed)
         self.conn = mavutil.mavlink_connection(connection, source_system=system_id,
                                                source_component=1)
         self.last_heartbeat_s = -1.0
@@ -179,9 +205,7 @@ class MavlinkAutopilot:
                                                 msg.param5, msg.param6, msg.param7])
                 self.conn.mav.command_ack_send(msg.command, result)
         self.model.tick(now_s)
-        for e in self.model.events:
-            log.warning("autopilot (%s): %s", self.model.kind, e)
-        self.model.events.clear()
+        self._log_events()
         if now_s - self.last_heartbeat_s >= 1.0:
             self.last_heartbeat_s = now_s
             self.conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR,
@@ -191,6 +215,16 @@ class MavlinkAutopilot:
         if now_s - self.last_telemetry_s >= self.telemetry_period_s:
             self.last_telemetry_s = now_s
             self._telemetry(now_s, quad)
+
+    def setpoint_for(self, quad: Quadcopter, altitude_m: float) -> Setpoint:
+        sp = self.model.setpoint_for(quad, altitude_m)
+        self._log_events()
+        return sp
+
+    def _log_events(self) -> None:
+        for e in self.model.events:
+            log.warning("autopilot (%s): %s", self.model.kind, e)
+        self.model.events.clear()
 
     def _telemetry(self, now_s: float, quad: Quadcopter) -> None:
         ms = int((now_s - (self.boot_s or 0.0)) * 1000)

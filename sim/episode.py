@@ -33,6 +33,8 @@ from sim.worlds import World
 log = logging.getLogger(__name__)
 NS_PER_S = 1_000_000_000
 ACCEPTANCE_RADIUS_M = 1.0
+LANDED_START_Z_M = 0.31  # resting on the ground: the collision sphere's radius and a bit
+SOFT_TOUCH_M_S = 1.0  # ground contact slower than this is standing or landing, not a crash
 # like PX4's COM_OF_LOSS_T: a setpoint this old is dropped and the vehicle holds
 SETPOINT_LOSS_S = 1.0
 
@@ -73,9 +75,12 @@ class Episode:
 
         pb.setTimeStep(pb_dt, physicsClientId=self.scene.cid)
         sx, sy = world.start_xy_m
-        self.quad = Quadcopter(self.scene, self.params, sx, sy, world.altitude_m,
-                               world.start_yaw_rad, pb_dt)
-        self.quad.setpoint = Setpoint(0.0, 0.0, world.start_yaw_rad, world.altitude_m)
+        self.start_landed = cfg.start_landed
+        z0 = LANDED_START_Z_M if cfg.start_landed else world.altitude_m
+        self.quad = Quadcopter(self.scene, self.params, sx, sy, z0, world.start_yaw_rad, pb_dt)
+        self.quad.setpoint = Setpoint(0.0, 0.0, world.start_yaw_rad, z0)
+        self.quad.motors_on = not cfg.start_landed
+        self.arrived = False
         rng = np.random.default_rng(world.seed)
         w, h = parse_resolution(cfg.camera_resolution, "sim.camera_resolution")
         self.hfov = math.radians(90.0)
@@ -174,6 +179,9 @@ class Episode:
         for _ in range(self.substeps):
             self.quad.step()
             touching = self.quad.contacts()
+            if touching and self.start_landed and touching == [self.scene.ground_id] and \
+                    float(np.linalg.norm(self.quad.vel)) < SOFT_TOUCH_M_S:
+                continue  # standing, taking off or landing: the ground is no obstacle
             if touching:
                 self._end_collision(touching[0])
                 break
@@ -182,7 +190,15 @@ class Episode:
         self._record()
         if self.outcome:
             return self.outcome
-        if math.dist(self.quad.pos[:2], self.world.goal_xy_m) <= ACCEPTANCE_RADIUS_M:
+        at_goal = math.dist(self.quad.pos[:2], self.world.goal_xy_m) <= ACCEPTANCE_RADIUS_M
+        self.arrived = self.arrived or at_goal
+        if self.start_landed:  # a whole mission: on the ground again, motors off, near it
+            q = self.quad
+            if self.arrived and not q.motors_on and q.pos[2] < 0.5 and \
+                    float(np.linalg.norm(q.vel)) < 0.2 and \
+                    math.dist(q.pos[:2], self.world.goal_xy_m) <= 3 * ACCEPTANCE_RADIUS_M:
+                self.outcome = "success"
+        elif at_goal:
             self.outcome = "success"
         elif self.time_ns / NS_PER_S >= self.cfg.t_max_s:
             self.outcome = "timeout"

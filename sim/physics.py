@@ -365,6 +365,7 @@ class Quadcopter:
                           linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
         self.inertia = np.array(params.inertia_kg_m2)
         self.thrust_n = params.mass_kg * G
+        self.motors_on = True  # disarmed on the ground: no thrust, no torque
         self.vel_integral = np.zeros(2)
         self.prev_vel_error = np.zeros(2)
         self.yaw_sp = yaw
@@ -424,6 +425,10 @@ class Quadcopter:
         # collective thrust along the current body z, with motor lag
         want = float(np.dot(f, r[:, 2]))
         alpha = dt / (p.motor_tau_s + dt)
+        if not self.motors_on:
+            want, tau_b = 0.0, np.zeros(3)
+            self.vel_integral[:] = 0.0
+            self.yaw_sp = self.yaw
         self.thrust_n += alpha * (np.clip(want, 0.0, f_max) - self.thrust_n)
         force = r[:, 2] * self.thrust_n - p.drag_n_per_m_s * self.vel
         pb.applyExternalForce(self.body, -1, force.tolist(), self.pos.tolist(), pb.WORLD_FRAME,

@@ -90,7 +90,8 @@ class SimService(Service):
 
             if self.cfg.sim.lockstep:
                 self.log.info("with a MAVLink autopilot the sim runs in real time")
-            self.autopilot = MavlinkAutopilot(self.cfg.sim.autopilot, self.cfg.sim.mavlink)
+            self.autopilot = MavlinkAutopilot(self.cfg.sim.autopilot, self.cfg.sim.mavlink,
+                                              start_landed=self.cfg.sim.start_landed)
             self.log.info("MAVLink autopilot (%s) on %s", self.cfg.sim.autopilot,
                           self.cfg.sim.mavlink)
         self.bus.subscribe(k.command, m.VelocityCommand, lambda c, t: a.update(command=c))
@@ -252,7 +253,7 @@ class SimService(Service):
             self.image_out.put(image)
         if scan is not None:
             self.scan_out.put(scan)
-        ep.quad.setpoint = ap.model.setpoint_for(ep.quad, ep.world.altitude_m)
+        ep.quad.setpoint = ap.setpoint_for(ep.quad, ep.world.altitude_m)
         self.clock_out.put(m.SimClock(ep.time_ns, ep.tick, ep.tick, _rtf(ep.time_ns,
                                                                          self._wall0)))
         if ep.advance():
@@ -353,6 +354,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="play a MAVLink autopilot for foam-mavlink (real time)")
     p.add_argument("--mavlink", metavar="CONNECTION",
                    help="its endpoint (default udpout:127.0.0.1:14550)")
+    p.add_argument("--start-landed", action="store_true",
+                   help="with --autopilot: start disarmed on the ground (foam-mavlink --arm)")
 
 
 def overrides(args: argparse.Namespace) -> list[str]:
@@ -369,6 +372,8 @@ def overrides(args: argparse.Namespace) -> list[str]:
         out.append(f"sim.autopilot={args.autopilot}")
     if args.mavlink:
         out.append(f"sim.mavlink={args.mavlink}")
+    if args.start_landed:
+        out.append("sim.start_landed=true")
     return out
 
 

@@ -266,14 +266,17 @@ class BridgeService(Service):
             self._set_mode(want)
         if c.arm and not self.armed and self.ap_mode == want and \
                 now - self.last_mode_request > 0.5:
+            self.log.info("arming")
             self._command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             self.last_mode_request = now
         if c.arm and self.armed and not self.takeoff_done and self.autopilot == "ardupilot":
+            self.log.info("taking off to %.1f m", c.takeoff_m)
             self._command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, c.takeoff_m)
             self.takeoff_done = True
         d = self.decision.get()
         if c.land_on_arrival and d is not None and d.mode == "arrived" and not self.landing:
             self.landing = True
+            self.log.info("arrived: asking the autopilot to land")
             self._command(mavutil.mavlink.MAV_CMD_NAV_LAND)
 
     def _obstacle_distance(self) -> None:

@@ -27,6 +27,8 @@ Foam mode adds, each a switch (``auto`` = on in foam mode):
 - ``escape``: when progress to the goal stalls, follow the freer side (a bug-like
   detour) until the vehicle is clearly closer to the goal than where it got stuck.
 
+Below half the mission altitude (after a takeoff) every mode climbs on the spot first.
+
 Watchdogs, in every mode because they are safety, not algorithm: a stale camera
 flies lidar-only with a lower speed cap, a stale lidar camera-only with a lower cap
 still; a stale state or both sensors stale command one stop, then nothing, so that
@@ -70,6 +72,7 @@ FACE_GOAL_SPEED_M_S = 1.5  # the goal beyond the field of view: turn to it at th
 CREEP_AFTER_S = 2.0  # everything blocked this long: creep out ...
 CREEP_SPEED_M_S = 0.5  # ... at this speed ...
 CREEP_MIN_FREE_M = 0.6  # ... along the longest corridor if it is at least this long
+CLIMB_FIRST_FRACTION = 0.5  # below this share of the mission altitude: climb, do not travel
 
 
 @dataclass(frozen=True)
@@ -231,6 +234,12 @@ class PlannerCore:
             return self._output(now_ns, cmd, "arrived", sensors, "within acceptance radius",
                                 source_ns, dist=dist)
         goal_bearing = wrap_angle(math.atan2(*(goal_xy - pos)[::-1]) - yaw)
+        if state.position_enu_m[2] < CLIMB_FIRST_FRACTION * altitude:
+            # just taken off (or sagging badly): near the ground the lidar sees the ground
+            # and the camera the grass; climb on the spot before going anywhere
+            cmd = self._command(now_ns, source_ns, 0.0, yaw, yaw, altitude)
+            return self._output(now_ns, cmd, "climb", sensors, "below half the altitude",
+                                source_ns, dist=dist)
         if cfg.mode == "straight":
             cmd = self._command(now_ns, source_ns, cruise, yaw + goal_bearing,
                                 yaw + goal_bearing, altitude)

@@ -33,16 +33,27 @@ def test_the_bridge_flies_the_pole_world_through_the_sim_autopilot(router_endpoi
     with Procs(router_endpoint, tmp_path, LIDAR_ONLY) as procs:
         procs.start("lidar")
         procs.start("planner")
-        procs.start("mavlink", "--connection", bridge_end, "--land-on-arrival")
+        # a whole mission: on the ground, disarmed; arm, take off, fly, land, disarm
+        procs.start("mavlink", "--connection", bridge_end, "--arm", "--takeoff", "2",
+                    "--land-on-arrival")
         sim = procs.start("sim", "--world", "pole", "--autopilot", autopilot, "--mavlink",
-                          sim_end, "--exit-after", "--result-json", str(tmp_path / "r.json"))
+                          sim_end, "--start-landed", "--exit-after", "--result-json",
+                          str(tmp_path / "r.json"))
         assert sim.wait(150) == 0, procs.log("sim")[-3000:] + procs.log("mavlink")[-3000:]
         procs.procs.pop("sim")
-        log = procs.log("mavlink")
-    result = json.loads((tmp_path / "r.json").read_text())["result"]
+        log, sim_log = procs.log("mavlink"), procs.log("sim")
+    record = json.loads((tmp_path / "r.json").read_text())
+    result = record["result"]
+    # success from the ground start means: arrived, then landed and disarmed at the goal
     assert result["outcome"] == "success"
     want = "OFFBOARD" if autopilot == "px4" else "GUIDED"
     assert f"autopilot: {autopilot}" in log and f"asking the autopilot for {want}" in log
+    assert "arming" in log and "asking the autopilot to land" in log
+    assert "armed" in sim_log and "landed: disarmed" in sim_log
+    if autopilot == "ardupilot":
+        assert "taking off to 2.0 m" in sim_log  # GUIDED needs NAV_TAKEOFF; PX4 climbs
+    heights = [row[3] for row in record["trajectory"]]  # t, x, y, z, ...
+    assert heights[0] < 0.5 and max(heights) > 1.5 and heights[-1] < 0.5
 
 
 def test_planner_lost_then_bridge_lost(router_endpoint, tmp_path):

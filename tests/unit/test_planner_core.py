@@ -256,3 +256,15 @@ def test_turning_in_place_keeps_one_side_until_something_opens():
         turns.append(out.command.yaw_rad)
     # THEN it keeps turning left (positive), not rocking between the two views
     assert all(y > 0 for y in turns)
+
+
+@pytest.mark.parametrize("preset", [(), ("planner.mode=paper",)])
+def test_below_half_the_altitude_it_climbs_on_the_spot(preset):
+    pl = planner(*preset)
+    low = VehicleState(T0, 1, (0.0, 0.0, 0.4), (0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, True,
+                       "OFFBOARD")
+    out = pl.step(T0, low, occ("camera", [1 / 9] * 9), occ("lidar", [1 / 9] * 9))
+    assert out.decision.mode == "climb"
+    assert out.command.speed_m_s == 0.0 and out.command.altitude_m == 2.0
+    out = pl.step(T0, state(), occ("camera", [1 / 9] * 9), occ("lidar", [1 / 9] * 9))
+    assert out.decision.mode != "climb" and out.command.speed_m_s > 0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from services.mavlink_bridge import core
 from services.mavlink_bridge.wire import mavutil
-from sim.autopilot import AutopilotModel
+from sim.autopilot import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, AutopilotModel
 
 M = mavutil.mavlink
 OFFBOARD = [1, 6, 0, 0, 0, 0, 0]
@@ -58,3 +58,43 @@ def test_arming_and_body_frames():
     ap.on_setpoint(0.0, M.MAV_FRAME_BODY_OFFSET_NED, core.MASK_VELOCITY_YAW, 1, 0, 0, 0)
     assert ap.setpoints_seen == 0 and "ignored" in ap.events[-1]
     assert ap.on_command(0.0, 31337, [0] * 7) == 3  # UNSUPPORTED, still answered
+
+
+class _Quad:
+    """What the model reads of the vehicle: position, velocity, the yaw setpoint."""
+
+    def __init__(self, z: float, vz: float = 0.0) -> None:
+        import numpy as np
+
+        from sim.physics import Setpoint
+
+        self.pos = np.array([0.0, 0.0, z])
+        self.vel = np.array([0.0, 0.0, vz])
+        self.setpoint = Setpoint(0.0, 0.0, 0.0, z)
+        self.motors_on = True
+
+
+def test_on_the_ground_disarmed_the_motors_are_off_and_takeoff_is_refused():
+    ap = AutopilotModel("ardupilot", "GUIDED", armed=False)
+    quad = _Quad(0.31)
+    ap.setpoint_for(quad, 2.0)
+    assert quad.motors_on is False
+    assert ap.on_command(0.0, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, [0] * 6 + [2.0]) == \
+        MAV_RESULT_DENIED
+
+
+def test_ardupilot_takes_off_before_velocity_setpoints_count_then_lands_and_disarms():
+    ap = AutopilotModel("ardupilot", "GUIDED", armed=False)
+    ap.on_command(0.0, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1] + [0] * 6)
+    assert ap.on_command(0.0, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, [0] * 6 + [2.0]) == \
+        MAV_RESULT_ACCEPTED
+    ap.on_setpoint(0.1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, core.MASK_VELOCITY_YAW, 3.0, 0.0,
+                   0.0, 0.0)
+    low = ap.setpoint_for(_Quad(0.5), 2.0)
+    assert (low.vx_m_s, low.altitude_m) == (0.0, 2.0)  # climbing, not yet travelling
+    high = ap.setpoint_for(_Quad(1.9), 2.0)
+    assert high.vy_m_s == 3.0  # north in NED is y in ENU: the setpoint counts now
+    ap.on_command(1.0, mavutil.mavlink.MAV_CMD_NAV_LAND, [0] * 7)
+    landed = _Quad(0.31)
+    ap.setpoint_for(landed, 2.0)
+    assert ap.armed is False and landed.motors_on is False and "landed: disarmed" in ap.events
