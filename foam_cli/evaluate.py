@@ -71,8 +71,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", default="10", help="a count (100) or a range (9000-9099)")
     p.add_argument("--planners", default="paper,foam",
                    help=f"comma-separated: {', '.join(PLANNER_PRESETS)}")
-    p.add_argument("--transport", choices=["inproc"], default="inproc",
-                   help="inproc: the cores in the evaluating processes (see docs/results.md)")
+    p.add_argument("--transport", choices=["inproc", "zenoh"], default="inproc",
+                   help="inproc: the cores in the evaluating processes; zenoh: the real "
+                        "services as processes over an embedded router, per episode")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--camera", default=None, help="camera resolution, e.g. 320x240")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
@@ -95,8 +96,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"foam evaluate: {exc}") from None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    tasks = [Task(w, v, p, s, tuple(overrides)) for w in worlds for v in speeds
-             for p in planners for s in seeds]
+    tasks = [Task(w, v, p, s, tuple(overrides), args.transport) for w in worlds
+             for v in speeds for p in planners for s in seeds]
     started = time.monotonic()
     ok = {"n": 0, "s": 0}
 

@@ -1,15 +1,17 @@
-"""Many seeded episodes in lockstep with the cores in-process, in parallel, resumable."""
+"""Many seeded episodes in lockstep, in parallel, resumable: the cores in-process
+(``inproc``, the fast default) or the real services over Zenoh (``zenoh``)."""
 
 from __future__ import annotations
 
 import json
 import math
 import multiprocessing as mp
+import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from foam_common.config import load_config, planner_preset
+from foam_common.config import FoamConfig, load_config, planner_preset
 
 TRAJECTORY_EVERY = 3  # keep every 3rd sample (10 Hz) for pictures
 
@@ -21,39 +23,101 @@ class Task:
     planner: str
     seed: int
     overrides: tuple[str, ...] = ()
+    transport: str = "inproc"
 
     @property
     def key(self) -> str:
         return f"{self.world}|{self.speed_m_s:g}|{self.planner}|{self.seed}"
 
+    def config(self) -> FoamConfig:
+        return load_config(overrides=self.all_overrides(), env={})
+
+    def all_overrides(self) -> list[str]:
+        return [*planner_preset(self.planner), *self.overrides, f"sim.world={self.world}",
+                f"sim.speed_m_s={self.speed_m_s}", f"sim.world_seed={self.seed}"]
+
+
+def sensors_used(cfg: FoamConfig) -> tuple[bool, bool]:
+    """(camera, lidar): a planner that ignores a sensor need not pay for simulating it."""
+    active = cfg.planner.mode != "straight"
+    return active and cfg.planner.w_camera > 0, active and cfg.planner.w_lidar > 0
+
 
 def run_task(task: Task) -> dict:
     """One episode; a plain dict so it crosses process boundaries and lands in JSON."""
+    if task.transport == "zenoh":
+        r, xy = _run_over_zenoh(task)
+    else:
+        r, xy = _run_inproc(task)
+    out = {"world": task.world, "speed_m_s": task.speed_m_s, "planner": task.planner,
+           "seed": task.seed, "key": task.key, "transport": task.transport}
+    for k, v in r.items():
+        if k in ("stamp_ns", "seq"):
+            continue
+        out[k] = v if not (isinstance(v, float) and math.isinf(v)) else None
+    out["trajectory"] = [[round(x, 2), round(y, 2)] for x, y in xy[::TRAJECTORY_EVERY]]
+    return out
+
+
+def _run_inproc(task: Task) -> tuple[dict, list[tuple[float, float]]]:
     from sim.episode import Episode
     from sim.inproc import Pipeline
     from sim.worlds import build_world
 
-    cfg = load_config(overrides=[*planner_preset(task.planner), *task.overrides,
-                                 f"sim.speed_m_s={task.speed_m_s}",
-                                 f"sim.world_seed={task.seed}"], env={})
-    # a planner that ignores the camera need not pay for rendering it
-    uses_camera = cfg.planner.mode != "straight" and cfg.planner.w_camera > 0
-    uses_lidar = cfg.planner.mode != "straight" and cfg.planner.w_lidar > 0
-    ep = Episode(build_world(task.world, task.seed), cfg.sim, camera=uses_camera,
-                 lidar=uses_lidar)
+    cfg = task.config()
+    camera, lidar = sensors_used(cfg)
+    ep = Episode(build_world(task.world, task.seed), cfg.sim, camera=camera, lidar=lidar)
     try:
         r = Pipeline(cfg).run(ep)
-        traj = [[round(s.x_m, 2), round(s.y_m, 2)] for s in ep.trace.samples[::TRAJECTORY_EVERY]]
+        return dict(r.__dict__), [(s.x_m, s.y_m) for s in ep.trace.samples]
     finally:
         ep.close()
-    out = {"world": task.world, "speed_m_s": task.speed_m_s, "planner": task.planner,
-           "seed": task.seed, "key": task.key}
-    for k, v in r.__dict__.items():
-        if k in ("stamp_ns", "seq"):
-            continue
-        out[k] = v if not (isinstance(v, float) and math.isinf(v)) else None
-    out["trajectory"] = traj
-    return out
+
+
+def _run_over_zenoh(task: Task) -> tuple[dict, list[tuple[float, float]]]:
+    """The real services as processes on their own embedded router, the sim in lockstep:
+    the same episode as inproc, through the bus (slower; for fidelity)."""
+    import signal
+    import socket
+    import subprocess
+    import tempfile
+
+    from foam_cli.launcher import console_script
+    from foam_common.bus import open_session, router_config
+
+    cfg = task.config()
+    camera, lidar = sensors_used(cfg)
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+    router = open_session(router_config([endpoint]))
+    env = {**os.environ, "FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": endpoint}
+    sets = [a for o in task.all_overrides() for a in ("--set", o)]
+    names = [n for n, on in (("camera", camera), ("lidar", lidar), ("planner", True)) if on]
+    procs = [subprocess.Popen([*console_script(f"foam-{n}"), *sets, "--log-level", "WARNING"],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+             for n in names]
+    try:
+        with tempfile.TemporaryDirectory(prefix="foam-eval-") as tmp:
+            out = Path(tmp) / "result.json"
+            sim = subprocess.run([*console_script("foam-sim"), *sets, "--exit-after",
+                                  "--result-json", str(out), "--log-level", "WARNING"],
+                                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                 text=True, timeout=cfg.sim.t_max_s * 20 + 120)
+            if not out.exists():
+                raise RuntimeError(f"{task.key}: the sim ended without a result "
+                                   f"(status {sim.returncode}): {sim.stderr[-500:]}")
+            record = json.loads(out.read_text())
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        router.close()
+    return record["result"], [(row[1], row[2]) for row in record["trajectory"]]
 
 
 def run_all(tasks: Sequence[Task], out_file: Path, workers: int,

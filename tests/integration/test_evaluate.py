@@ -54,6 +54,16 @@ def test_the_same_seed_gives_the_same_numbers():
     assert len(a["trajectory"]) > 10
 
 
+def test_over_zenoh_the_real_services_fly_the_same_episode():
+    # the lockstep sim makes the services' run the same as the cores in-process
+    over = ("sim.t_max_s=15",)
+    a = run_task(Task("pole", 4.5, "foam", 1, over, "inproc"))
+    b = run_task(Task("pole", 4.5, "foam", 1, over, "zenoh"))
+    assert b["transport"] == "zenoh" and b["outcome"] == a["outcome"] == "success"
+    assert b["time_s"] == pytest.approx(a["time_s"], abs=0.1)
+    assert b["path_length_m"] == pytest.approx(a["path_length_m"], rel=0.02)
+
+
 @pytest.mark.parametrize("args, message", [
     (["--world", "mars"], "--worlds: mars not among"),
     (["--planners", "best"], "--planners: best not among"),
