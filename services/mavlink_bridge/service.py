@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 from pathlib import Path
 
@@ -130,10 +131,29 @@ class BridgeService(Service):
     # ------------------------------------------------------------ the loop
 
     def tick(self) -> None:
-        c = self.cfg.bridge
         if self.conn is None and not self._open():
             self.shutdown.wait(0.1)
             return
+        try:
+            self._link_tick()
+        except OSError as exc:  # pyserial's SerialException too: the port vanished
+            self._link_failed(exc)
+
+    def _link_failed(self, exc: OSError) -> None:
+        """Close, forget the autopilot, reopen with backoff; meanwhile nothing is streamed,
+        so the autopilot's own offboard/guided loss failsafe governs."""
+        with contextlib.suppress(Exception):
+            self.conn.close()  # type: ignore[union-attr]
+        self.conn = None
+        self.counters.add("link_errors")
+        delay = REOPEN_BACKOFF_S[min(self._backoff, len(REOPEN_BACKOFF_S) - 1)]
+        self._backoff += 1
+        self._next_open = time.monotonic() + delay
+        self.set_link("connecting", f"link lost ({exc}); reopening in {delay:.1f} s")
+        self.reset_link()
+
+    def _link_tick(self) -> None:
+        c = self.cfg.bridge
         if c.replay:
             self._replay_tick()
             return

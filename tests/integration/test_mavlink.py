@@ -186,3 +186,86 @@ def test_a_bad_signing_key_file_stops_the_bridge_with_a_clear_error(tmp_path):
                              timeout=60)
         assert out.returncode != 0 and why in out.stderr, out.stderr[-2000:]
         assert "Traceback" not in out.stderr
+
+
+class _SerialAutopilot:
+    """A PX4 on a serial port (a pty behind a udev-style symlink) that can be unplugged."""
+
+    def __init__(self, link) -> None:
+        import threading
+
+        self.link = link
+        self.stop = threading.Event()
+        self.plug()
+
+    def plug(self) -> None:
+        import os
+        import threading
+        import tty
+
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.link.unlink(missing_ok=True)
+        self.link.symlink_to(os.ttyname(self.slave))
+        self.stop.clear()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def unplug(self) -> None:
+        import os
+
+        self.stop.set()
+        self.thread.join(2)
+        os.close(self.master)
+        os.close(self.slave)
+        self.link.unlink(missing_ok=True)
+
+    def _run(self) -> None:
+        import os
+        import select
+
+        from services.mavlink_bridge.wire import mavutil
+
+        mav = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        t0 = time.monotonic()
+        while not self.stop.is_set():
+            ms = int((time.monotonic() - t0) * 1000)
+            try:
+                os.write(self.master, mav.heartbeat_encode(
+                    2, mavutil.mavlink.MAV_AUTOPILOT_PX4, 128, 6 << 16, 4).pack(mav))
+                os.write(self.master, mav.local_position_ned_encode(ms, 1, 2, -2, 0, 0, 0)
+                         .pack(mav))
+                os.write(self.master, mav.attitude_encode(ms, 0, 0, 0, 0, 0, 0).pack(mav))
+                if select.select([self.master], [], [], 0.0)[0]:
+                    os.read(self.master, 4096)  # what the bridge sends: not checked here
+            except OSError:
+                return
+            time.sleep(0.05)
+
+
+def test_a_serial_autopilot_that_vanishes_is_reopened(router_endpoint, tmp_path):
+    # GIVEN the bridge on a serial port with a PX4 behind it
+    ap = _SerialAutopilot(tmp_path / "ttyTHS1")
+    bus = Bus.open(load_config(overrides=[f"zenoh.connect={router_endpoint}"], env={}), "t")
+    states: list[m.VehicleState] = []
+    links: list[str] = []
+    bus.subscribe(bus.keys.state, m.VehicleState, lambda s, t: states.append(s))
+    bus.subscribe(bus.keys.link, m.LinkStatus, lambda s, t: links.append(s.link))
+    try:
+        with Procs(router_endpoint, tmp_path) as procs:
+            p = procs.start("mavlink", "--connection", str(ap.link), "--baud", "921600")
+            assert wait_for(lambda: len(states) > 10, 20), procs.log("mavlink")
+            assert states[-1].position_enu_m == pytest.approx((2.0, 1.0, 2.0))
+            # WHEN it is unplugged: THEN the bridge says so and keeps running
+            ap.unplug()
+            assert wait_for(lambda: "connecting" in links, 10), procs.log("mavlink")
+            time.sleep(1.0)
+            assert p.poll() is None, procs.log("mavlink")
+            # AND when it is back, the state flows again
+            n = len(states)
+            ap.plug()
+            assert wait_for(lambda: len(states) > n + 10, 20), procs.log("mavlink")
+            assert "link lost" in procs.log("mavlink") and "Traceback" not in procs.log("mavlink")
+    finally:
+        bus.close()
+        ap.stop.set()
