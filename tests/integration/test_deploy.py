@@ -245,10 +245,29 @@ def test_systemd_analyze_verifies_the_units(tmp_path):
                 "Failed" in e or "bad" in e.lower()], "\n".join(errors)
 
 
-def test_install_script_is_valid_bash_and_installs_every_unit():
-    script = JETSON / "install.sh"
-    assert subprocess.run(["bash", "-n", str(script)]).returncode == 0
-    text = script.read_text()
-    for f in ("foam@.service", "foam-router.service", "foam.target", "99-foam.rules"):
-        assert f in text and (JETSON / f).exists()
-    assert "deploy/config/vehicle.toml" in text and "[sim" not in text  # no sim extras
+def test_install_script_stages_a_working_tree(tmp_path):
+    # DESTDIR stages everything without touching the system (no user, systemctl, udevadm);
+    # --no-deps keeps it quick: the dependencies are pip's business, not the script's
+    root = tmp_path / "root"
+    out = subprocess.run(["bash", str(JETSON / "install.sh")], capture_output=True, text=True,
+                         env={**os.environ, "DESTDIR": str(root), "PIP_ARGS": "--no-deps",
+                              "PYTHON": sys.executable}, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    for unit_file in ("foam@.service", "foam-router.service", "foam.target"):
+        assert (root / "etc/systemd/system" / unit_file).read_text() == \
+            (JETSON / unit_file).read_text()
+    assert (root / "etc/udev/rules.d/99-foam.rules").exists()
+    load_config(root / "etc/foam/foam.toml", env={})  # the example vehicle config loads
+    # every command the units and the target start exists in the staged venv
+    bins = root / "opt/foam/venv/bin"
+    wanted = [w.split("@")[1].split(".")[0]
+              for w in unit("foam.target")["Unit"]["Wants"].split() if "@" in w]
+    for name in [*wanted, "router"]:
+        assert (bins / f"foam-{name}").exists(), name
+    # an edited config survives a second run
+    (root / "etc/foam/foam.toml").write_text('vehicle_id = "mine"\n')
+    subprocess.run(["bash", str(JETSON / "install.sh")], check=True, capture_output=True,
+                   env={**os.environ, "DESTDIR": str(root), "PIP_ARGS": "--no-deps",
+                        "PYTHON": sys.executable}, timeout=300)
+    assert (root / "etc/foam/foam.toml").read_text() == 'vehicle_id = "mine"\n'
+    assert "[sim" not in (JETSON / "install.sh").read_text()  # no sim extras on the vehicle
