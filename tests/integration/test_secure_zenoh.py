@@ -132,8 +132,17 @@ def test_only_the_bridge_and_sim_put_the_state(secured):
             b.close()
 
 
-def _cannot_open(secured: dict, code: str) -> str:
-    """Open a session in a child process (a refused one may retry forever in-process)."""
+def _open_in_child(setup: str) -> str:
+    """Open a session from ``setup`` (code defining ``conf``) in a child process, where a
+    refused one cannot retry forever; prints OPENED <routers> or REFUSED."""
+    code = setup + (
+        "conf.insert_json5('connect/timeout_ms', '3000')\n"
+        "conf.insert_json5('connect/exit_on_failure', 'true')\n"
+        "try:\n"
+        "    s = zenoh.open(conf)\n"
+        "    print('OPENED', len(list(s.info.routers_zid())))\n"
+        "except Exception as e:\n"
+        "    print('REFUSED', type(e).__name__)\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=60, cwd=str(REPO))
     return proc.stdout + proc.stderr
@@ -142,45 +151,29 @@ def _cannot_open(secured: dict, code: str) -> str:
 def test_a_wrong_password_cannot_connect(secured):
     root = secured["root"]
     (root / "bad").write_text("not-the-password")
-    code = (
-        "import zenoh, json\n"
+    setup = (
+        "import zenoh\n"
         "from foam_common.bus import zenoh_config\n"
         "from foam_common.config import load_config\n"
         f"cfg = load_config(overrides=['zenoh.config_file={root / 'client.json5'}',\n"
         f"    'zenoh.username=planner', 'zenoh.password_file={root / 'bad'}'], env={{}}).zenoh\n"
-        "conf = zenoh_config(cfg)\n"
-        "conf.insert_json5('connect/timeout_ms', '3000')\n"
-        "conf.insert_json5('connect/exit_on_failure', 'true')\n"
-        "try:\n"
-        "    s = zenoh.open(conf)\n"
-        "    print('OPENED', json.dumps(len(list(s.info.routers_zid()))))\n"
-        "except Exception as e:\n"
-        "    print('REFUSED', type(e).__name__)\n")
-    out = _cannot_open(secured, code)
+        "conf = zenoh_config(cfg)\n")
+    out = _open_in_child(setup)
     assert "REFUSED" in out or "OPENED 0" in out, out
     # the right password, same code path: connects to the router
-    good = code.replace(str(root / "bad"), str(root / "passwords" / "planner"))
-    assert "OPENED 1" in _cannot_open(secured, good)
+    good = setup.replace(str(root / "bad"), str(root / "passwords" / "planner"))
+    assert "OPENED 1" in _open_in_child(good)
 
 
 def test_a_client_without_a_certificate_cannot_connect(secured):
     root = secured["root"]
-    conf = json.loads(json.dumps({"mode": "client"}))
-    conf["connect"] = {"endpoints": [f"tls/localhost:{secured['port']}"]}
-    conf["transport"] = {"link": {"tls": {"root_ca_certificate": str(root / "certs/ca.pem")}}}
+    conf = {"mode": "client", "connect": {"endpoints": [f"tls/localhost:{secured['port']}"]},
+            "transport": {"link": {"tls": {"root_ca_certificate": str(root / "certs/ca.pem")}}}}
     (root / "nocert.json5").write_text(json.dumps(conf))
-    code = (
+    out = _open_in_child(
         "import zenoh, json\n"
         f"conf = zenoh.Config.from_file({str(root / 'nocert.json5')!r})\n"
         "conf.insert_json5('transport/auth/usrpwd/user', json.dumps('planner'))\n"
         f"conf.insert_json5('transport/auth/usrpwd/password', "
-        f"json.dumps(open({str(root / 'passwords/planner')!r}).read()))\n"
-        "conf.insert_json5('connect/timeout_ms', '3000')\n"
-        "conf.insert_json5('connect/exit_on_failure', 'true')\n"
-        "try:\n"
-        "    s = zenoh.open(conf)\n"
-        "    print('OPENED', json.dumps(len(list(s.info.routers_zid()))))\n"
-        "except Exception as e:\n"
-        "    print('REFUSED', type(e).__name__)\n")
-    out = _cannot_open(secured, code)
+        f"json.dumps(open({str(root / 'passwords/planner')!r}).read()))\n")
     assert "REFUSED" in out or "OPENED 0" in out, out
