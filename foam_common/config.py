@@ -154,6 +154,9 @@ class PlannerConfig:
     stop_when_blocked: bool | None = opt(None, "stop and turn when no sector is free")
     unknown_as_occupied: bool | None = opt(None, "camera 'unknown' sectors count as occupied")
     escape: bool | None = opt(None, "escape traps by following the free side (auto: foam)")
+    turn_sweep: bool = opt(False, "a turn's speed is what the corridors its velocity sweeps "
+                           "through allow, not only its end sector's (experimental: "
+                           "docs/results.md)")
     camera_timeout_s: float = opt(0.3, "camera occupancy older than this is stale", lo=0.01,
                                   hi=60.0)
     lidar_timeout_s: float = opt(0.4, "lidar occupancy older than this is stale", lo=0.01,
@@ -264,6 +267,7 @@ PLANNER_PRESETS: dict[str, tuple[str, ...]] = {
     "paper-literal": ("planner.mode=paper", "camera.mode=paper",
                       "planner.paper_tie_tolerance=0"),
     "straight": ("planner.mode=straight",),
+    "foam-sweep": ("planner.mode=foam", "camera.mode=foam", "planner.turn_sweep=true"),
     **{f"foam-no-{s.replace('_', '-')}": ("planner.mode=foam", "camera.mode=foam",
                                          f"planner.{s}=false") for s in PLANNER_SWITCHES},
 }

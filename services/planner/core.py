@@ -287,6 +287,8 @@ class PlannerCore:
         if self.clearance and lidar is not None:
             blocked |= (free < BLOCKED_FREE_M) | (v_allowed < 0.2 * min(cap, cruise))
         v_sector = np.minimum(v_allowed, cap) if self.speed_scaling else np.full(m, cap)
+        if cfg.turn_sweep and self.speed_scaling and lidar is not None:
+            v_sector = np.minimum(v_sector, self._sweep_speed(state, free))
         def cost_of(i: np.ndarray | int, head: np.ndarray | float) -> np.ndarray | float:
             c = p[i] + K_GOAL * np.abs(head - desired_bearing) / self.hfov
             if self.speed_scaling:
@@ -359,18 +361,34 @@ class PlannerCore:
         return self._output(now_ns, cmd, mode, sensors, reason, source_ns, p=p, blocked=blocked,
                             chosen=chosen, desired=desired, cap=speed, dist=dist)
 
+    def _sweep_speed(self, state: VehicleState, free: np.ndarray) -> np.ndarray:
+        """Per candidate sector: the speed safe in every sector between the one the
+        velocity points into now and the candidate. Turning, the velocity sweeps through
+        them all while momentum still carries the vehicle: a far-left opening reached
+        across a tree 2 m ahead is not a free 12 m."""
+        j = self._velocity_sector(state)
+        if j is None:
+            return np.full(self.m, np.inf)
+        swept = np.array([free[min(i, j): max(i, j) + 1].min() for i in range(self.m)])
+        c = self.cfg
+        return stopping_speed_m_s(swept, c.max_decel_m_s2, c.reaction_time_s, c.velocity_tau_s)
+
+    def _velocity_sector(self, state: VehicleState) -> int | None:
+        """The sector the velocity points into (None: hovering, or outside the view)."""
+        vx, vy = state.velocity_enu_m_s[:2]
+        if math.hypot(vx, vy) < 0.5:
+            return None
+        bearing = wrap_angle(math.atan2(vy, vx) - state.yaw_rad)
+        if abs(bearing) > self.hfov / 2:
+            return None
+        return int(sector_of_bearing(bearing, self.m, self.hfov))
+
     def _momentum_cap(self, state: VehicleState, v_allowed: np.ndarray) -> float:
         """A braking reflex: momentum still carries the vehicle along its current velocity,
         whatever the new command says, so the speed must also be safe in *that* sector."""
-        vx, vy = state.velocity_enu_m_s[:2]
-        moving = math.hypot(vx, vy)
-        if moving < 0.5:
-            return math.inf
-        bearing = wrap_angle(math.atan2(vy, vx) - state.yaw_rad)
-        if abs(bearing) > self.hfov / 2:
-            return math.inf  # not seen in the sectors: the turn brings it into view
-        j = int(sector_of_bearing(bearing, self.m, self.hfov))
-        return float(v_allowed[j])
+        j = self._velocity_sector(state)
+        # not moving, or not seen in the sectors (the turn brings it into view)
+        return math.inf if j is None else float(v_allowed[j])
 
     def _escape_bearing(self, now_ns: int, dist: float, desired: float,
                         lidar: SectorOccupancy | None, goal_bearing: float) -> float:

@@ -268,3 +268,21 @@ def test_below_half_the_altitude_it_climbs_on_the_spot(preset):
     assert out.command.speed_m_s == 0.0 and out.command.altitude_m == 2.0
     out = pl.step(T0, state(), occ("camera", [1 / 9] * 9), occ("lidar", [1 / 9] * 9))
     assert out.decision.mode != "climb" and out.command.speed_m_s > 0
+
+
+def test_turn_sweep_counts_the_corridors_the_velocity_crosses():
+    # GIVEN 4.3 m/s straight ahead, a tree 2.2 m ahead, far left open, right half open
+    free = [12.0, 2.4, 2.2, 2.2, 2.3, 7.5, 7.5, 7.4, 7.4]
+    moving = VehicleState(T0, 1, (0.0, 0.0, 2.0), (4.3, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, True,
+                          "OFFBOARD")
+    plain, sweep = planner(), planner("planner.turn_sweep=true")
+    lidar = occ("lidar", [1 / 9] * 9, free=free)
+    cam = occ("camera", [1 / 9] * 9)
+    a = plain.step(T0, moving, cam, lidar)
+    b = sweep.step(T0, moving, cam, lidar)
+    # THEN without it the far-left opening costs nothing for the tree in between; with it,
+    # a left turn is only as fast as the 2.2 m corridors it crosses allow
+    assert sweep._sweep_speed(moving, np.array(free))[0] == pytest.approx(
+        float(stopping_speed_m_s(np.array([2.2]), 4.0, 0.5, 0.55)[0]))
+    assert b.command.speed_m_s <= a.command.speed_m_s
+    assert b.decision.chosen_sector != 0 or b.command.speed_m_s < 2.0
