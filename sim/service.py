@@ -73,10 +73,14 @@ class SimService(Service):
     def setup(self) -> None:
         k = self.keys
         self.answers = a = Answers()
-        self.image_out = self.bus.publisher(k.image)
-        self.scan_out = self.bus.publisher(k.scan)
-        self.state_out = self.bus.publisher(k.state)
-        self.goal_out = self.bus.publisher(k.goal)
+        # lockstep is a promise of determinism: a sample dropped under load (a state the
+        # camera then misses for derotation) would change the flight. Real time keeps
+        # "newest wins", as the drivers do.
+        lossless = self.cfg.sim.lockstep and self.cfg.sim.autopilot == "none"
+        self.image_out = self.bus.publisher(k.image, lossless=lossless)
+        self.scan_out = self.bus.publisher(k.scan, lossless=lossless)
+        self.state_out = self.bus.publisher(k.state, lossless=lossless)
+        self.goal_out = self.bus.publisher(k.goal, lossless=True)  # once per episode
         self.clock_out = self.bus.publisher(SimKeys.clock)
         self.result_out = self.bus.publisher(SimKeys.episode_result)
         self.bus.subscribe(k.camera_occupancy, m.SectorOccupancy,
