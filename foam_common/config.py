@@ -338,7 +338,8 @@ def _check_rules(where: str, value: Any, meta: Mapping[str, Any]) -> None:
     if value is None:
         return
     if "choices" in meta and value not in meta["choices"]:
-        raise ConfigError(f"{where} = {value!r}: must be one of {', '.join(meta['choices'])}")
+        allowed = ", ".join(map(str, meta["choices"]))
+        raise ConfigError(f"{where} = {value!r}: must be one of {allowed}")
     lo, hi = meta.get("lo"), meta.get("hi")
     if isinstance(value, int | float) and not isinstance(value, bool) and (
             (lo is not None and value < lo) or (hi is not None and value > hi)):
@@ -379,6 +380,9 @@ def _cross_checks(cfg: FoamConfig) -> None:
     if cfg.bridge.command_lost_s <= cfg.bridge.command_stale_s:
         raise ConfigError(f"bridge.command_lost_s = {cfg.bridge.command_lost_s}: must exceed "
                           f"bridge.command_stale_s ({cfg.bridge.command_stale_s})")
+    src = cfg.lidar.source
+    if src != "zenoh" and not (src.startswith("serial:") and len(src) > len("serial:")):
+        raise ConfigError(f"lidar.source = {src!r}: must be 'zenoh' or 'serial:/dev/PORT'")
     if not cfg.camera.perceive and (cfg.camera.source == "zenoh" or not cfg.camera.publish_image):
         raise ConfigError("camera.perceive = false: a capture-only camera needs a device or file "
                           "camera.source and camera.publish_image = true")

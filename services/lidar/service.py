@@ -29,14 +29,12 @@ class LidarService(Service):
         if c.source == "zenoh":
             self.scans: Latest[m.LidarScan] = self.bus.latest(self.keys.scan, m.LidarScan)
             self.mode.set("zenoh", f"subscribed to {self.keys.scan}")
-        elif c.source.startswith("serial:") and len(c.source) > len("serial:"):
-            self.device = ReconnectingRplidar(c.source[len("serial:"):], c.baud)
+        else:  # "serial:/dev/PORT", checked with the configuration
+            port = c.source.removeprefix("serial:")
+            self.device = ReconnectingRplidar(port, c.baud)
             self.scan_out = self.bus.publisher(self.keys.scan)
             self.scan_seq = 0
-            self.mode.set("serial", f"RPLIDAR on {c.source[7:]} at {c.baud} baud")
-        else:
-            raise SystemExit(f"foam-lidar: lidar.source = {c.source!r}: allowed are 'zenoh' "
-                             f"and 'serial:/dev/PORT'")
+            self.mode.set("serial", f"RPLIDAR on {port} at {c.baud} baud")
 
     def status(self) -> dict:
         out = super().status()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from foam_common.config import ConfigError, load_config, planner_preset, resolve_switch
@@ -98,3 +100,15 @@ def test_the_rate_loop_keeps_its_period_and_stops_on_shutdown():
     assert ticks == 10 and time.monotonic() - t0 >= 0.18  # 10 periods of 20 ms
     stop.set()
     assert loop.sleep() is False
+
+
+@pytest.mark.parametrize("override, message", [
+    ("lidar.source=usb0", "lidar.source = 'usb0': must be 'zenoh' or 'serial:/dev/PORT'"),
+    ("lidar.source=serial:", "lidar.source = 'serial:'"),
+    ("camera.perceive=false", "camera.perceive = false"),
+    ("sim.start_landed=true", "sim.start_landed = true: needs sim.autopilot"),
+    ("lidar.baud=9600", "lidar.baud"),
+])
+def test_deployment_settings_are_checked_at_start(override, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        load_config(overrides=[override], env={})
