@@ -145,8 +145,9 @@ def pictures(episodes: list[dict], cells: list[dict], out: Path) -> None:
                         key=lambda c: c["speed_m_s"])
             v = [c["speed_m_s"] for c in cs]
             r = np.array([c["success_rate"] for c in cs])
-            err = np.array([[c["success_rate"] - c["ci_low"] for c in cs],
-                            [c["ci_high"] - c["success_rate"] for c in cs]])
+            # clipped: at 0 % or 100 % the interval's rounding can put its end past the rate
+            err = np.clip(np.array([[c["success_rate"] - c["ci_low"] for c in cs],
+                                    [c["ci_high"] - c["success_rate"] for c in cs]]), 0, None)
             ax.errorbar(v, 100 * r, yerr=100 * err, marker="o", capsize=4, label=planner)
         ax.set_xlabel("speed [m/s]")
         ax.set_ylabel("success [%] (95 % Wilson interval)")
