@@ -106,9 +106,7 @@ class BridgeService(Service):
                 c.connection, baud=c.baud, source_system=c.source_system,
                 source_component=c.source_component, autoreconnect=True)
         except Exception as exc:  # a missing serial port, a bad address
-            delay = REOPEN_BACKOFF_S[min(self._backoff, len(REOPEN_BACKOFF_S) - 1)]
-            self._backoff += 1
-            self._next_open = time.monotonic() + delay
+            delay = self._schedule_reopen()
             self.set_link("connecting", f"{c.connection}: {exc}; retrying in {delay:.1f} s")
             return False
         if self.signing_key is not None:
@@ -146,11 +144,16 @@ class BridgeService(Service):
             self.conn.close()  # type: ignore[union-attr]
         self.conn = None
         self.counters.add("link_errors")
+        delay = self._schedule_reopen()
+        self.set_link("connecting", f"link lost ({exc}); reopening in {delay:.1f} s")
+        self.reset_link()
+
+    def _schedule_reopen(self) -> float:
+        """The next open attempt after a growing delay; the delay, for the log."""
         delay = REOPEN_BACKOFF_S[min(self._backoff, len(REOPEN_BACKOFF_S) - 1)]
         self._backoff += 1
         self._next_open = time.monotonic() + delay
-        self.set_link("connecting", f"link lost ({exc}); reopening in {delay:.1f} s")
-        self.reset_link()
+        return delay
 
     def _link_tick(self) -> None:
         c = self.cfg.bridge

@@ -17,7 +17,7 @@ def test_request_checksums_match_the_protocol_document() -> None:
     # the protocol document's examples: STOP, SCAN, and EXPRESS_SCAN with its 5-byte payload
     assert rp.request(rp.CMD_STOP) == bytes.fromhex("a525")
     assert rp.request(rp.CMD_SCAN) == bytes.fromhex("a520")
-    assert rp.request(0x82, bytes(5)) == bytes.fromhex("a5820500000000 0022".replace(" ", ""))
+    assert rp.request(0x82, bytes(5)) == bytes.fromhex("a582050000000000" "22")
     pwm = rp.request(rp.CMD_SET_MOTOR_PWM, (660).to_bytes(2, "little"))
     assert pwm[:4] == bytes.fromhex("a5f00294") and pwm[-1] == 0xA5 ^ 0xF0 ^ 0x02 ^ 0x94 ^ 0x02
 
