@@ -5,7 +5,9 @@
 - camera: the camera core (foam mode: tracking + replenishing) per 640x480 frame of a
   textured, moving sequence; beside it, in the same process on the same frames, a
   naive reference that detects Shi-Tomasi corners on every frame and tracks them back
-  three frames with pyramidal LK (the paper's recipe done plainly). Ratio = ours/naive.
+  three frames with pyramidal LK (the paper's recipe done plainly: three LK calls per
+  frame, its own history). Ratio = ours/naive. The paper-mode core (the same recipe with
+  eq. 1) is timed beside them.
 - lidar: the lidar core per 1440-beam scan.
 - planner: the planner core per decision.
 
@@ -79,20 +81,25 @@ class NaiveCamera:
 
 def bench_camera(frames: list[np.ndarray]) -> dict:
     core = CameraCore(load_config(overrides=["camera.mode=foam"], env={}).camera)
+    paper = CameraCore(load_config(overrides=["camera.mode=paper"], env={}).camera)
     naive = NaiveCamera()
-    ours_ms, naive_ms = [], []
+    ours_ms, paper_ms, naive_ms = [], [], []
     for k, f in enumerate(frames):
         t0 = time.perf_counter()
         core.process(f, k * 33_333_333)
         t1 = time.perf_counter()
         naive.process(f)
         t2 = time.perf_counter()
+        paper.process(f, k * 33_333_333)
+        t3 = time.perf_counter()
         if k >= 5:  # warm-up: the tracks and the reference's history fill
             ours_ms.append((t1 - t0) * 1e3)
             naive_ms.append((t2 - t1) * 1e3)
+            paper_ms.append((t3 - t2) * 1e3)
     ours, ref = statistics.median(ours_ms), statistics.median(naive_ms)
     return {"camera_ms_median": round(ours, 3), "camera_naive_ms_median": round(ref, 3),
-            "camera_ratio": round(ours / ref, 3)}
+            "camera_ratio": round(ours / ref, 3),
+            "camera_paper_ms_median": round(statistics.median(paper_ms), 3)}
 
 
 def bench_lidar(n: int) -> dict:

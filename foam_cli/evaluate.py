@@ -129,6 +129,30 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def speed_ratio_picture(plt, cells: list[dict], path: Path, world: str) -> None:
+    """Success against speed ratio, a point per (planner, speed): fast *and* safe is the
+    top-right corner."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    markers = "osD^v<>pPX*h"
+    for k, planner in enumerate(sorted({c["planner"] for c in cells})):
+        cs = sorted((c for c in cells if c["planner"] == planner), key=lambda c: c["speed_m_s"])
+        x = [c["mean_speed_ratio"] or 0.0 for c in cs]
+        y = [100 * c["success_rate"] for c in cs]
+        ax.plot(x, y, marker=markers[k % len(markers)], linestyle=":", label=planner)
+        for c, xi, yi in zip(cs, x, y, strict=True):
+            ax.annotate(f"{c['speed_m_s']:g}", (xi, yi), textcoords="offset points",
+                        xytext=(4, 3), fontsize=7)
+    ax.set_xlabel("speed ratio (straight distance / (time x commanded speed)), successes")
+    ax.set_ylabel("success [%]")
+    ax.set_xlim(0, 1.05)
+    ax.set_ylim(-5, 105)
+    ax.set_title(f"{world}: fast and safe is the top right (labels: commanded m/s)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
 def pictures(episodes: list[dict], cells: list[dict], out: Path) -> None:
     import matplotlib
 
@@ -157,6 +181,8 @@ def pictures(episodes: list[dict], cells: list[dict], out: Path) -> None:
         ax.grid(alpha=0.3)
         fig.savefig(out / f"success_{Path(world).stem}.png", dpi=110, bbox_inches="tight")
         plt.close(fig)
+        speed_ratio_picture(plt, [c for c in cells if c["world"] == world],
+                            out / f"fast_and_safe_{Path(world).stem}.png", world)
         for planner in sorted({c["planner"] for c in cells if c["world"] == world}):
             mine = [e for e in episodes if e["world"] == world and e["planner"] == planner]
             top = max(e["speed_m_s"] for e in mine)

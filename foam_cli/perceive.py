@@ -38,7 +38,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(overrides=[f"camera.sectors={args.sectors}",
                                  f"lidar.sectors={args.sectors}", f"camera.mode={args.mode}",
-                                 f"camera.hfov_deg={args.hfov_deg}", *args.set])
+                                 f"camera.hfov_deg={args.hfov_deg}",
+                                 f"lidar.hfov_deg={args.hfov_deg}", *args.set])
     try:
         source = FileSource(args.source, args.fps, args.rotate)
     except SourceError as exc:

@@ -37,7 +37,8 @@ def run(args: argparse.Namespace) -> int:
         from sim.inproc import Pipeline
         from sim.worlds import build_world
 
-        ep = Episode(build_world(cfg.sim.world, cfg.sim.world_seed), cfg.sim)
+        ep = Episode(build_world(cfg.sim.world, cfg.sim.world_seed), cfg.sim,
+                     hfov_deg=cfg.camera.hfov_deg)
         try:
             result = Pipeline(cfg).run(ep)
             traj = np.array([[s.t_s, s.x_m, s.y_m, s.z_m, s.speed_m_s, s.yaw_rad]

@@ -105,12 +105,15 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class LidarConfig:
+    mode: str = opt("foam", "paper = eq. 2 exactly (every return counts); foam = with the "
+                    "ground filter", choices=ALGORITHM_MODES)
     sectors: int = opt(9, "number of sectors M (must match the camera's)", odd=True, lo=1, hi=63)
-    hfov_deg: float = opt(90.0, "field of view kept (the camera's)", lo=10.0, hi=360.0)
+    hfov_deg: float = opt(90.0, "field of view kept: must equal camera.hfov_deg (one sector "
+                          "geometry for both)", lo=10.0, hi=170.0)
     d_max_m: float = opt(10.0, "eq. 2 effective depth d_max", lo=0.5, hi=100.0)
     epsilon: float = opt(1e-6, "eq. 2 epsilon", lo=0.0, hi=1.0)
     range_min_m: float = opt(0.05, "returns shorter than this are no return", lo=0.0, hi=5.0)
-    filter_ground: bool | None = opt(None, "drop returns from the ground when tilted (auto: on)")
+    filter_ground: bool | None = opt(None, "drop returns from the ground when tilted (auto: foam)")
     mount_height_m: float = opt(0.0, "lidar height above the state's position", lo=-2.0, hi=2.0)
     ground_margin_m: float = opt(0.3, "a return this close above the ground is the ground",
                                  lo=0.0, hi=5.0)
@@ -134,6 +137,9 @@ class PlannerConfig:
     paper_tie_tolerance: float = opt(
         0.05, "paper: sectors within this of min(P) count as minimal (0 = literal equality)",
         lo=0.0, hi=1.0)
+    paper_goal_seeking: bool = opt(
+        True, "paper: when minYawCost keeps the median, turn towards the goal as far as the "
+        "sectors on the way are as free as the median (false = Algorithm 1's yaw <- currYaw)")
     speed_m_s: float = opt(4.5, "cruise speed (a goal may set its own)", lo=0.0, hi=30.0)
     altitude_m: float = opt(2.0, "flight altitude (a goal may set its own)", lo=0.2, hi=500.0)
     acceptance_radius_m: float = opt(1.0, "arrived within this of the goal", lo=0.05, hi=50.0)
@@ -255,21 +261,20 @@ class FoamConfig:
 # Planner variants compared side by side by `foam evaluate`: name -> overrides.
 PLANNER_SWITCHES = ("goal_directed", "hysteresis", "clearance", "speed_scaling",
                     "stop_when_blocked", "unknown_as_occupied", "escape")
+PAPER = ("planner.mode=paper", "camera.mode=paper", "lidar.mode=paper")
+FOAM = ("planner.mode=foam", "camera.mode=foam", "lidar.mode=foam")
 PLANNER_PRESETS: dict[str, tuple[str, ...]] = {
-    "paper": ("planner.mode=paper", "camera.mode=paper"),
-    "foam": ("planner.mode=foam", "camera.mode=foam"),
-    "lidar-only": ("planner.mode=foam", "camera.mode=foam", "planner.w_camera=0",
-                   "planner.w_lidar=1"),
-    "camera-only": ("planner.mode=foam", "camera.mode=foam", "planner.w_camera=1",
-                    "planner.w_lidar=0"),
-    "paper-lidar-only": ("planner.mode=paper", "camera.mode=paper", "planner.w_camera=0",
-                         "planner.w_lidar=1"),
-    "paper-literal": ("planner.mode=paper", "camera.mode=paper",
-                      "planner.paper_tie_tolerance=0"),
+    "paper": PAPER,
+    "paper-literal": (*PAPER, "planner.paper_tie_tolerance=0",
+                      "planner.paper_goal_seeking=false"),
+    "paper-lidar-only": (*PAPER, "planner.w_camera=0", "planner.w_lidar=1"),
+    "foam": FOAM,
+    "lidar-only": (*FOAM, "planner.w_camera=0", "planner.w_lidar=1"),
+    "camera-only": (*FOAM, "planner.w_camera=1", "planner.w_lidar=0"),
     "straight": ("planner.mode=straight",),
-    "foam-sweep": ("planner.mode=foam", "camera.mode=foam", "planner.turn_sweep=true"),
-    **{f"foam-no-{s.replace('_', '-')}": ("planner.mode=foam", "camera.mode=foam",
-                                         f"planner.{s}=false") for s in PLANNER_SWITCHES},
+    "foam-sweep": (*FOAM, "planner.turn_sweep=true"),
+    **{f"foam-no-{s.replace('_', '-')}": (*FOAM, f"planner.{s}=false")
+       for s in PLANNER_SWITCHES},
 }
 
 
@@ -365,6 +370,10 @@ def _cross_checks(cfg: FoamConfig) -> None:
     if cfg.camera.sectors != cfg.lidar.sectors:
         raise ConfigError(f"lidar.sectors = {cfg.lidar.sectors}: must equal camera.sectors "
                           f"({cfg.camera.sectors}); the planner fuses sector by sector")
+    if cfg.camera.hfov_deg != cfg.lidar.hfov_deg:
+        raise ConfigError(f"lidar.hfov_deg = {cfg.lidar.hfov_deg:g}: must equal camera.hfov_deg "
+                          f"({cfg.camera.hfov_deg:g}); camera and lidar share one sector "
+                          f"geometry, and the sim's camera renders camera.hfov_deg")
     if abs(cfg.planner.w_camera + cfg.planner.w_lidar - 1.0) > 1e-6:
         raise ConfigError(f"planner.w_camera + planner.w_lidar = "
                           f"{cfg.planner.w_camera + cfg.planner.w_lidar:g}: must be 1 (eq. 3)")

@@ -18,6 +18,7 @@ vector's length to another field's.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -34,9 +35,9 @@ SENSOR_SETS = ("fused", "lidar-only", "camera-only", "none")
 IMAGE_ENCODINGS = ("mono8", "jpeg")
 
 
-def spec(**kw: Any) -> Any:
+def spec(default: Any = dataclasses.MISSING, **kw: Any) -> Any:
     """A dataclass field carrying its validation schema for the codec."""
-    return field(metadata=kw)
+    return field(default=default, metadata=kw)
 
 
 class _Message:
@@ -224,7 +225,8 @@ class LinkStatus(_Message):
 
 
 EPISODE_COMMANDS = ("reset", "stop")
-EPISODE_OUTCOMES = ("success", "collision", "timeout", "stopped")
+# lost: further than LOST_BEYOND_BOUNDS_M outside the world, flying away from the goal
+EPISODE_OUTCOMES = ("success", "collision", "timeout", "lost", "stopped")
 
 
 @dataclass(frozen=True, eq=False)
@@ -270,6 +272,9 @@ class EpisodeResult(_Message):
     collided_with: str = spec(max_len=64)
     command_latency_ms_p50: float = spec(lo=0.0, hi=1e9)
     command_latency_ms_p99: float = spec(lo=0.0, hi=1e9)
+    # straight start-goal distance / (time x commanded speed): 1 = flown at the commanded
+    # speed along the line; 0 unless it succeeded
+    speed_ratio: float = spec(lo=0.0, hi=1e3, default=0.0)
 
 
 MESSAGE_TYPES: dict[str, type] = {

@@ -1,25 +1,28 @@
 """Sector geometry shared by the camera, the lidar and the planner.
 
-The field of view (``hfov_rad``, centred on the nose) is split into ``M`` equal
-sectors (M odd), numbered left to right as in the paper: index 0 is the leftmost,
+The field of view (``hfov_rad``, centred on the nose) is split into ``M`` sectors of
+equal *angle* (M odd), numbered left to right as in the paper: index 0 is the leftmost,
 index ``M // 2`` (the paper's median sector ``(M + 1) / 2``) looks straight ahead.
 
 Bearings are body-frame FLU: counter-clockwise from the nose seen from above, so
 *left is positive*. Sector ``i`` spans bearings
 ``(hfov/2 - (i+1)*w, hfov/2 - i*w]`` with ``w = hfov / M``; its centre bearing is
-``hfov/2 - (i + 0.5) * w``. An image column ``u`` (0 at the left edge) maps to
-sector ``floor(u / width * M)``: the same split, since columns grow to the right.
+``hfov/2 - (i + 0.5) * w`` (M = 9 over 90 deg: 10 deg per sector, the paper's yaw step).
+
+The camera reaches the same sectors through the pinhole model the sim's camera renders
+with: an image column ``u`` (OpenCV pixel coordinates, pixel centres at integers, 0 at
+the left) looks along the bearing ``beta`` with ``u = c_x - f * tan(beta)``,
+``c_x = (W - 1) / 2`` and ``f = (W / 2) / tan(hfov / 2)``. Equal angles are *not* equal
+columns: in a 640 px, 90 deg image the centre sector is 56 px wide, the edge ones 96 px.
+So an obstacle at any bearing falls in the same sector index for the camera and the
+lidar, and eq. 3 adds values of the same wedge.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-
-
-def check_sectors(m: int) -> int:
-    if not isinstance(m, int) or m < 1 or m % 2 == 0 or m > 63:
-        raise ValueError(f"sectors = {m!r}: must be an odd integer in [1, 63]")
-    return m
 
 
 def median_index(m: int) -> int:
@@ -33,6 +36,11 @@ def centre_bearings_rad(m: int, hfov_rad: float) -> np.ndarray:
     return hfov_rad / 2 - (np.arange(m) + 0.5) * w
 
 
+def edge_bearings_rad(m: int, hfov_rad: float) -> np.ndarray:
+    """The M + 1 sector edges, left (+hfov/2) to right (-hfov/2)."""
+    return hfov_rad / 2 - np.arange(m + 1) * (hfov_rad / m)
+
+
 def sector_of_bearing(bearing_rad: np.ndarray, m: int, hfov_rad: float) -> np.ndarray:
     """Sector index per bearing, -1 outside the field of view."""
     b = np.asarray(bearing_rad, dtype=np.float64)
@@ -42,10 +50,29 @@ def sector_of_bearing(bearing_rad: np.ndarray, m: int, hfov_rad: float) -> np.nd
     return np.where(inside, idx, -1)
 
 
-def sector_of_column(u_px: np.ndarray, width_px: int, m: int) -> np.ndarray:
-    """Sector index per image column (float pixel coordinates allowed)."""
-    idx = np.floor(np.asarray(u_px, dtype=np.float64) / width_px * m).astype(np.int64)
-    return np.clip(idx, 0, m - 1)
+def focal_px(width_px: int, hfov_rad: float) -> float:
+    """The pinhole focal length in pixels of an image ``width_px`` wide."""
+    return (width_px / 2) / math.tan(hfov_rad / 2)
+
+
+def bearing_of_column(u_px: np.ndarray, width_px: int, hfov_rad: float) -> np.ndarray:
+    """The bearing (left positive) an image column looks along."""
+    u = np.asarray(u_px, dtype=np.float64)
+    return np.arctan(((width_px - 1) / 2 - u) / focal_px(width_px, hfov_rad))
+
+
+def column_of_bearing(bearing_rad: np.ndarray, width_px: int, hfov_rad: float) -> np.ndarray:
+    """The image column (float) a bearing inside the field of view projects to."""
+    b = np.asarray(bearing_rad, dtype=np.float64)
+    return (width_px - 1) / 2 - focal_px(width_px, hfov_rad) * np.tan(b)
+
+
+def sector_of_column(u_px: np.ndarray, width_px: int, m: int, hfov_rad: float) -> np.ndarray:
+    """Sector index per image column (float pixel coordinates allowed).
+
+    Columns within half a pixel of the image's edge belong to the edge sectors."""
+    b = np.clip(bearing_of_column(u_px, width_px, hfov_rad), -hfov_rad / 2, hfov_rad / 2)
+    return sector_of_bearing(b, m, hfov_rad)
 
 
 def wrap_angle(a: float) -> float:

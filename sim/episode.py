@@ -37,6 +37,7 @@ LANDED_START_Z_M = 0.31  # resting on the ground: the collision sphere's radius 
 SOFT_TOUCH_M_S = 1.0  # ground contact slower than this is standing or landing, not a crash
 # like PX4's COM_OF_LOSS_T: a setpoint this old is dropped and the vehicle holds
 SETPOINT_LOSS_S = 1.0
+LOST_BEYOND_BOUNDS_M = 25.0  # this far outside the world's bounds the episode is lost
 
 
 @dataclass
@@ -61,7 +62,9 @@ class Trace:
 class Episode:
     def __init__(self, world: World, cfg: SimConfig, speed_m_s: float | None = None,
                  params: VehicleParams | None = None, use_egl: bool = True,
-                 camera: bool = True, lidar: bool = True) -> None:
+                 camera: bool = True, lidar: bool = True, hfov_deg: float = 90.0) -> None:
+        """``hfov_deg`` is the camera's field of view: ``camera.hfov_deg``, the setting
+        the camera and lidar cores split into sectors."""
         if cfg.physics_hz % cfg.control_hz:
             raise ValueError(f"sim.physics_hz = {cfg.physics_hz} must be a multiple of "
                              f"sim.control_hz = {cfg.control_hz}")
@@ -83,7 +86,7 @@ class Episode:
         self.arrived = False
         rng = np.random.default_rng(world.seed)
         w, h = parse_resolution(cfg.camera_resolution, "sim.camera_resolution")
-        self.hfov = math.radians(90.0)
+        self.hfov = math.radians(hfov_deg)
         self.camera = Camera(self.scene, w, h, self.hfov, cfg.pixel_noise, True,
                              np.random.default_rng(rng.integers(2**31)))
         self.lidar = Lidar(self.scene, cfg.lidar_beams, cfg.lidar_range_m, cfg.lidar_noise_m,
@@ -202,7 +205,17 @@ class Episode:
             self.outcome = "success"
         elif self.time_ns / NS_PER_S >= self.cfg.t_max_s:
             self.outcome = "timeout"
+        elif self._lost():
+            self.outcome = "lost"
         return self.outcome
+
+    def _lost(self) -> bool:
+        """Far outside the world and not coming back (a planner that never turns to the
+        goal, like Algorithm 1 read literally): ending here saves the rest of the timeout."""
+        x0, y0, x1, y1 = self.world.bounds_m
+        x, y = self.quad.pos[:2]
+        outside = max(x0 - x, x - x1, y0 - y, y - y1)
+        return bool(outside > LOST_BEYOND_BOUNDS_M)
 
     def stop(self) -> None:
         self.outcome = self.outcome or "stopped"
@@ -240,7 +253,9 @@ class Episode:
             collision_position_enu_m=self.collision_position,
             collided_with=self.collided_with,
             command_latency_ms_p50=float(np.percentile(lat, 50)),
-            command_latency_ms_p99=float(np.percentile(lat, 99)))
+            command_latency_ms_p99=float(np.percentile(lat, 99)),
+            speed_ratio=speed_ratio(self.world.course_length_m, self.time_ns / NS_PER_S,
+                                    self.speed_m_s) if self.outcome == "success" else 0.0)
 
     def close(self) -> None:
         self.scene.close()
@@ -253,6 +268,13 @@ def deviation_from_line(xy: np.ndarray, start: np.ndarray, goal: np.ndarray) -> 
     if n < 1e-9 or len(xy) == 0:
         return np.hypot(*(xy - start).T) if len(xy) else np.zeros(0)
     return np.abs(d[0] * (xy[:, 1] - start[1]) - d[1] * (xy[:, 0] - start[0])) / n
+
+
+def speed_ratio(straight_m: float, time_s: float, commanded_speed_m_s: float) -> float:
+    """The straight start-goal distance over what the commanded speed covers in the time
+    taken: 1.0 is the commanded speed along the line the whole way."""
+    return straight_m / (time_s * commanded_speed_m_s) if time_s > 0 and \
+        commanded_speed_m_s > 0 else 0.0
 
 
 def path_ratio(path_length_m: float, straight_m: float) -> float:

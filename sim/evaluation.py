@@ -66,7 +66,8 @@ def _run_inproc(task: Task) -> tuple[dict, list[tuple[float, float]]]:
 
     cfg = task.config()
     camera, lidar = sensors_used(cfg)
-    ep = Episode(build_world(task.world, task.seed), cfg.sim, camera=camera, lidar=lidar)
+    ep = Episode(build_world(task.world, task.seed), cfg.sim, camera=camera, lidar=lidar,
+                 hfov_deg=cfg.camera.hfov_deg)
     try:
         r = Pipeline(cfg).run(ep)
         return dict(r.__dict__), [(s.x_m, s.y_m) for s in ep.trace.samples]

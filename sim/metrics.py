@@ -43,9 +43,11 @@ def aggregate(episodes: Iterable[dict]) -> list[dict]:
             "episodes": n, "successes": len(succ),
             "collisions": sum(e["outcome"] == "collision" for e in eps),
             "timeouts": sum(e["outcome"] == "timeout" for e in eps),
+            "lost": sum(e["outcome"] == "lost" for e in eps),
             "success_rate": len(succ) / n, "ci_low": lo, "ci_high": hi,
             "mean_time_s": mean([e["time_s"] for e in succ]),
             "mean_path_ratio": mean([e["path_ratio"] for e in succ]),
+            "mean_speed_ratio": mean([e.get("speed_ratio", 0.0) for e in succ]),
             "mean_deviation_m": mean([e["mean_deviation_m"] for e in succ]),
             "min_clearance_m": float(min(e["min_clearance_m"] for e in eps)),
         })
@@ -54,8 +56,9 @@ def aggregate(episodes: Iterable[dict]) -> list[dict]:
 
 def markdown_table(cells: Sequence[dict]) -> str:
     head = ("| world | speed [m/s] | planner | episodes | success | 95 % CI | collisions | "
-            "timeouts | mean time [s] | path ratio | mean deviation [m] | min clearance [m] |")
-    rows = [head, "|" + "---|" * 12]
+            "timeouts | lost | mean time [s] | speed ratio | path ratio | mean deviation [m] | "
+            "min clearance [m] |")
+    rows = [head, "|" + "---|" * 14]
 
     def f(v: float | None, fmt: str) -> str:
         return "–" if v is None else format(v, fmt)
@@ -64,6 +67,7 @@ def markdown_table(cells: Sequence[dict]) -> str:
         rows.append(f"| {c['world']} | {c['speed_m_s']:g} | {c['planner']} | {c['episodes']} | "
                     f"{100 * c['success_rate']:.0f} % | {100 * c['ci_low']:.0f}–"
                     f"{100 * c['ci_high']:.0f} % | {c['collisions']} | {c['timeouts']} | "
-                    f"{f(c['mean_time_s'], '.1f')} | {f(c['mean_path_ratio'], '.2f')} | "
+                    f"{c.get('lost', 0)} | {f(c['mean_time_s'], '.1f')} | "
+                    f"{f(c.get('mean_speed_ratio'), '.2f')} | {f(c['mean_path_ratio'], '.2f')} | "
                     f"{f(c['mean_deviation_m'], '.2f')} | {c['min_clearance_m']:.2f} |")
     return "\n".join(rows) + "\n"

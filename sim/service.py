@@ -127,7 +127,8 @@ class SimService(Service):
         if self.episode is not None:
             self.episode.close()
         world = build_world(world_name, seed)
-        self.episode = Episode(world, self.cfg.sim, speed_m_s=speed)
+        self.episode = Episode(world, self.cfg.sim, speed_m_s=speed,
+                               hfov_deg=self.cfg.camera.hfov_deg)
         self.log.info("episode: world %s seed %d, %.1f m/s, renderer %s", world.name, seed,
                       speed, self.episode.scene.renderer_name)
         self._goal_sent = False

@@ -4,7 +4,7 @@ Paper mode, exactly: detect Shi-Tomasi corners in the current frame ``f_k`` and 
 them with pyramidal Lucas-Kanade back through ``f_{k-1}``, ``f_{k-2}``, ``f_{k-3}``
 ("the past three frames"); a feature's flow ``v_j`` is its mean displacement per
 frame over that span, and only features tracked through every step count ("reliable
-optical flow values"). Then, per sector ``s_i`` of the image width,
+optical flow values"). Then, per sector ``s_i`` (equal angles, ``foam_common.sectors``),
 
     P_i^C = sum_{j in s_i} v_j / (epsilon + sum_j v_j)                      (eq. 1)
 
@@ -35,7 +35,7 @@ import numpy as np
 
 from foam_common.config import CameraConfig, resolve_switch
 from foam_common.messages import Image, SectorOccupancy, VehicleState
-from foam_common.sectors import sector_of_column
+from foam_common.sectors import focal_px, sector_of_column
 
 NS_PER_S = 1e9
 REPLENISH_EVERY_FRAMES = 4  # new corners every 4th frame keeps tracks dense at 30 Hz
@@ -69,7 +69,8 @@ class CameraCore:
         self.reset()
 
     def reset(self) -> None:
-        self._frames: deque[tuple[np.ndarray, int]] = deque(maxlen=self.cfg.flow_frames + 1)
+        # f_{k-1} .. f_{k-flow_frames}: the current frame is tracked back through these
+        self._frames: deque[tuple[np.ndarray, int]] = deque(maxlen=self.cfg.flow_frames)
         self._tracks = np.empty((0, self.cfg.flow_frames + 1, 2), np.float32)  # newest last
         self._age = np.empty(0, np.int32)
         self._frame_index = 0
@@ -95,10 +96,6 @@ class CameraCore:
         ok &= (nxt[:, 0] >= 0) & (nxt[:, 0] < w) & (nxt[:, 1] >= 0) & (nxt[:, 1] < h)
         return nxt, ok
 
-    @staticmethod
-    def focal_px(width_px: int, hfov_rad: float) -> float:
-        return (width_px / 2) / math.tan(hfov_rad / 2)
-
     def rotation_flow_px(self, pts: np.ndarray, shape: tuple[int, int], hfov_rad: float,
                          yaw_rate_rad_s: float, dt_s: float) -> np.ndarray:
         """Image motion (du, dv) per frame that a yaw rate alone makes at each point.
@@ -108,7 +105,7 @@ class CameraCore:
         normalised image coordinates.
         """
         h, w = shape
-        f = self.focal_px(w, hfov_rad)
+        f = focal_px(w, hfov_rad)
         x = (pts[:, 0] - (w - 1) / 2) / f
         y = (pts[:, 1] - (h - 1) / 2) / f
         a = f * yaw_rate_rad_s * dt_s
@@ -118,7 +115,7 @@ class CameraCore:
                 roll_rad: float, pitch_rad: float) -> np.ndarray:
         """Features near the horizon (pitch positive = nose down, FLU)."""
         h, w = shape
-        f = self.focal_px(w, hfov_rad)
+        f = focal_px(w, hfov_rad)
         cx, cy = (w - 1) / 2, (h - 1) / 2
         v_horizon = cy - f * math.tan(pitch_rad) - (pts[:, 0] - cx) * math.tan(roll_rad)
         below = np.arctan2(pts[:, 1] - v_horizon, f)  # positive below the horizon
@@ -128,7 +125,8 @@ class CameraCore:
     # ------------------------------------------------------------ flow per mode
 
     def _flow_paper(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Detect in f_k, track back through the stored frames; (points, mean step)."""
+        """Detect in f_k, track back through f_{k-1}, f_{k-2}, f_{k-3} (one LK call each);
+        (points, mean step)."""
         pts = self._detect(frame, None, self.cfg.max_corners)
         steps = len(self._frames)
         if steps == 0 or len(pts) == 0:
@@ -194,7 +192,7 @@ class CameraCore:
             keep = self.in_band(pts, frame.shape, hfov, roll_rad, pitch_rad)
         pts, disp = pts[keep], disp[keep]
         flow = np.hypot(disp[:, 0], disp[:, 1]) if len(pts) else np.zeros(0)
-        sector = sector_of_column(pts[:, 0], frame.shape[1], self.m) if len(pts) else \
+        sector = sector_of_column(pts[:, 0], frame.shape[1], self.m, hfov) if len(pts) else \
             np.zeros(0, np.int64)
         self.last_features = FeatureFlow(pts, flow, sector)
         return self._occupancy(stamp_ns, hfov, flow, sector)

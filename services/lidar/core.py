@@ -45,8 +45,8 @@ class LidarCore:
         self.cfg = cfg
         self.m = cfg.sectors
         self.hfov = math.radians(cfg.hfov_deg)
-        # the ground filter needs no mode of its own: it only ever removes ground hits
-        self.filter_ground = resolve_switch(cfg.filter_ground, "foam")
+        # an extension: eq. 2 as written counts every return, the ground's too
+        self.filter_ground = resolve_switch(cfg.filter_ground, cfg.mode)
         self._geometry_key: tuple | None = None
         self._seq = 0
         # free distance holds for *any* heading inside a sector: rays along every sector's

@@ -7,7 +7,10 @@ Paper mode (``planner.mode = "paper"``), as read in docs/algorithm.md:
   (a tie between equally near sectors goes to the left one, the first the loop meets);
 - yaw: a chosen sector ``s`` right of the median turns right by 10 deg per sector of
   offset, left of it turns left (ENU yaw grows to the left, so
-  ``yaw = yaw_now - 10 deg * (s - median)``); the median sector steers to the goal;
+  ``yaw = yaw_now - 10 deg * (s - median)``: the chosen sector's centre comes straight
+  ahead); the median keeps ``yaw <- currYaw`` (``paper-literal``), or, with
+  ``paper_goal_seeking`` (``paper``), turns towards the goal only as far as the field of
+  view and the sectors as free as the median allow (:func:`paper_goal_turn_rad`);
 - constant speed and altitude; the velocity points along the commanded yaw.
 
 Foam mode adds, each a switch (``auto`` = on in foam mode):
@@ -95,6 +98,26 @@ def min_yaw_cost(p: np.ndarray, tie_tolerance: float = 0.0) -> int:
 def paper_yaw_rad(yaw_now_rad: float, chosen: int, m: int, step_rad: float) -> float:
     """Yaw after the paper's step: right of the median turns right (ENU: negative)."""
     return yaw_now_rad - step_rad * (chosen - median_index(m))
+
+
+def paper_goal_turn_rad(p: np.ndarray, goal_bearing_rad: float, tie_tolerance: float,
+                        hfov_rad: float) -> float:
+    """The least goal-seeking a "local planner towards a given target" needs, for when
+    minYawCost keeps the median: turn towards the goal, but never past the field of view
+    and never further than the centre of the last sector, counted from the median towards
+    the goal, that is still as free as the median (within the tie tolerance). A goal
+    inside the median sector is turned to directly; with the neighbour towards the goal
+    occupied, the turn stays inside the median sector (half a sector)."""
+    m = len(p)
+    med, w = median_index(m), hfov_rad / m
+    target = float(np.clip(goal_bearing_rad, -hfov_rad / 2, hfov_rad / 2))
+    step = -1 if target > 0 else 1  # left (positive bearing) is the lower index
+    limit = float(p.min()) + max(tie_tolerance, EQUAL_OCCUPANCY)
+    k = med
+    while 0 <= k + step < m and p[k + step] <= limit:
+        k += step
+    allowed = max(abs(float(centre_bearings_rad(m, hfov_rad)[k])), w / 2)
+    return float(np.clip(target, -allowed, allowed))
 
 
 def stopping_speed_m_s(free_m: np.ndarray, decel_m_s2: float, reaction_s: float,
@@ -254,8 +277,13 @@ class PlannerCore:
         if self.paper:
             chosen = min_yaw_cost(p, cfg.paper_tie_tolerance)
             med = median_index(self.m)
-            yaw_cmd = yaw + goal_bearing if chosen == med else \
-                paper_yaw_rad(yaw, chosen, self.m, math.radians(cfg.step_deg))
+            if chosen != med:
+                yaw_cmd = paper_yaw_rad(yaw, chosen, self.m, math.radians(cfg.step_deg))
+            elif cfg.paper_goal_seeking:
+                yaw_cmd = yaw + paper_goal_turn_rad(p, goal_bearing, cfg.paper_tie_tolerance,
+                                                    self.hfov)
+            else:  # Algorithm 1: the median sector keeps yaw <- currYaw
+                yaw_cmd = yaw
             mode = "cruise" if chosen == med else "avoid"
             cmd = self._command(now_ns, source_ns, cap, yaw_cmd, yaw_cmd, altitude)
             return self._output(now_ns, cmd, mode, sensors, "paper minYawCost", source_ns,

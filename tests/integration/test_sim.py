@@ -128,6 +128,41 @@ def test_a_pole_shows_up_in_the_expected_beams_and_columns():
         ep.close()
 
 
+def test_an_obstacle_falls_in_the_same_sector_for_the_rendered_camera_and_the_scan():
+    """The shared sector geometry, as a property over bearings across the whole field of
+    view (edges of the 10 deg sectors included), on the sim's own image and scan."""
+    from foam_common.sectors import sector_of_column
+    from services.lidar.core import LidarCore
+
+    cfg = load_config(overrides=["sim.pixel_noise=0", "sim.lidar_noise_m=0",
+                                 "sim.textureless=true", "sim.camera_resolution=320x240"],
+                      env={})
+    fov = math.radians(cfg.camera.hfov_deg)
+    empty = Episode(open_field(), cfg.sim)
+    bg = empty.camera.render(empty.quad)[110].astype(int)
+    empty.close()
+    rng = np.random.default_rng(11)
+    # near every sector edge (+-0.8 deg) and at random bearings
+    bearings = [e + s * 0.8 for e in (-35, -25, -15, -5, 5, 15, 25, 35) for s in (-1, 1)]
+    bearings += list(rng.uniform(-43.5, 43.5, 6))
+    for deg in bearings:
+        b = math.radians(deg)
+        pole = Cylinder(8 * math.cos(b), 8 * math.sin(b), 0.04, 6.0, "plain")
+        ep = Episode(open_field(pole), cfg.sim)
+        try:
+            row = ep.camera.render(ep.quad)[110].astype(int)
+            _, scan = ep.sensors()
+        finally:
+            ep.close()
+        cols = np.flatnonzero(np.abs(row - bg) > 20)
+        assert cols.size, f"pole at {deg:.1f} deg not in the image"
+        camera_sector = int(sector_of_column(np.median(cols), row.size, 9, fov))
+        lidar = LidarCore(cfg.lidar).process(scan)
+        lidar_sector = int(np.argmin(lidar.nearest_range_m))
+        assert math.isfinite(lidar.nearest_range_m[lidar_sector])
+        assert camera_sector == lidar_sector, f"bearing {deg:.1f} deg"
+
+
 def test_the_lidar_sees_the_ground_when_pitched_and_not_when_level():
     ep = Episode(open_field(), sim_cfg())
     try:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from foam_common.config import load_config
+from foam_common.sectors import focal_px, sector_of_column
 from services.camera.core import CameraCore
 
 W, H = 640, 480
@@ -92,7 +93,7 @@ def test_derotation_removes_the_flow_of_a_pure_yaw():
     # GIVEN the image motion of a pure yaw rate (built from the pinhole model)
     c = core("camera.mode=foam", "camera.horizon_band=false")
     yaw_rate, dt = 0.5, 1 / 30
-    f = c.focal_px(W, math.radians(90))
+    f = focal_px(W, math.radians(90))
     base = texture(2)
     shift = f * yaw_rate * dt  # centre-of-image shift per frame
     occ = None
@@ -129,3 +130,40 @@ def test_the_horizon_band_drops_the_ground_and_follows_pitch():
 def test_rejects_colour_frames():
     with pytest.raises(ValueError, match="grayscale"):
         core().process(np.zeros((H, W, 3), np.uint8), 0)
+
+
+def test_paper_mode_tracks_through_the_past_three_frames_with_three_lk_calls():
+    # GIVEN paper mode (Algorithm 1: f_{k-1}, f_{k-2}, f_{k-3}) and an LK counter
+    c = core("camera.mode=paper", "camera.horizon_band=false")
+    calls = []
+    lk = c._lk
+
+    def counting(a, b, pts):
+        calls.append((id(a), id(b)))
+        return lk(a, b, pts)
+
+    c._lk = counting
+    base = texture()
+    frames = [cv2.warpAffine(base, np.float32([[1, 0, -100 - 2 * k], [0, 1, -100]]), (W, H))
+              for k in range(6)]
+    per_frame = []
+    for k, frame in enumerate(frames):
+        calls.clear()
+        c.process(frame, k * 33_333_333)
+        per_frame.append(len(calls))
+    # THEN frame k is tracked back through min(k, 3) frames, one LK call per step
+    assert per_frame == [0, 1, 2, 3, 3, 3]
+    assert len(c._frames) == 3
+    # AND the flow is the mean over exactly three steps (2 px per frame)
+    assert np.median(c.last_features.flow_px) == pytest.approx(2.0, abs=0.1)
+
+
+def test_features_are_binned_by_bearing_like_the_lidar():
+    # GIVEN features at columns that are 10 deg sectors' edges +- a pixel
+    from foam_common.sectors import column_of_bearing
+    fov = math.radians(90)
+    u5 = float(column_of_bearing(math.radians(5), W, fov))  # left edge of the centre sector
+    assert sector_of_column(np.array([u5 - 1, u5 + 1]), W, 9, fov).tolist() == [3, 4]
+    # (equal columns would have put the centre sector's edge at 284.4 px: 6.3 deg, not 5)
+    assert u5 - 4 * W / 9 > 5
+    assert focal_px(W, fov) == pytest.approx(320.0)

@@ -60,3 +60,17 @@ def test_seed_and_speed_lists():
         parse_speeds("fast")
     with pytest.raises(ConfigError, match="--speeds"):
         parse_speeds("4.5,-1")
+
+
+def test_speed_ratio_is_the_straight_distance_over_the_commanded_speeds_reach():
+    from sim.episode import speed_ratio
+    assert speed_ratio(40.0, 10.0, 4.0) == pytest.approx(1.0)
+    assert speed_ratio(40.0, 20.0, 4.0) == pytest.approx(0.5)
+    assert speed_ratio(40.0, 0.0, 4.0) == 0.0
+    eps = [{"world": "w", "speed_m_s": 4.5, "planner": "p", "outcome": o, "time_s": 10.0,
+            "path_ratio": 1.1, "mean_deviation_m": 0.5, "min_clearance_m": 0.5,
+            "speed_ratio": r} for o, r in (("success", 0.8), ("success", 0.6),
+                                           ("collision", 0.0), ("lost", 0.0))]
+    (cell,) = aggregate(eps)
+    assert cell["mean_speed_ratio"] == pytest.approx(0.7)  # over successes only
+    assert cell["lost"] == 1

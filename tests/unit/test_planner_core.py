@@ -7,13 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from foam_common.config import load_config
+from foam_common.config import load_config, planner_preset
 from foam_common.messages import Goal, SectorOccupancy, VehicleState
 from services.planner.core import (
     PlannerCore,
     carrot_enu,
     fuse,
     min_yaw_cost,
+    paper_goal_turn_rad,
     paper_yaw_rad,
     stopping_speed_m_s,
 )
@@ -86,12 +87,51 @@ def test_paper_mode_turns_right_when_the_left_is_occupied():
     assert out.command.altitude_m == 2.0
 
 
-def test_paper_mode_steers_to_the_goal_when_ahead_is_free():
+def test_paper_mode_turns_to_the_goal_only_as_far_as_the_view_and_free_sectors_reach():
     pl = planner("planner.mode=paper")
-    pl.set_goal(Goal(T0, 1, (10.0, 10.0, 2.0), 4.5, 1.0, None), state())
+    # GIVEN a goal 30 deg left and everything free: it turns to it
+    pl.set_goal(Goal(T0, 1, (10.0, 10.0 * math.tan(math.radians(30)), 2.0), 4.5, 1.0, None),
+                state())
     out = pl.step(T0, state(), occ("camera", [0] * 9), occ("lidar", [0] * 9))
     assert out.decision.chosen_sector == 4
-    assert math.degrees(out.command.yaw_rad) == pytest.approx(45.0)
+    assert math.degrees(out.command.yaw_rad) == pytest.approx(30.0)
+    # GIVEN the goal behind the vehicle: the turn stops at the outermost sector's centre
+    pl.set_goal(Goal(T0, 1, (-10.0, 1.0, 2.0), 4.5, 1.0, None), state())
+    out = pl.step(T0, state(), occ("camera", [0] * 9), occ("lidar", [0] * 9))
+    assert math.degrees(out.command.yaw_rad) == pytest.approx(40.0)
+    # GIVEN a trunk two sectors left of the median: the turn stops one sector left (10 deg)
+    pl.set_goal(Goal(T0, 1, (10.0, 10.0, 2.0), 4.5, 1.0, None), state())
+    out = pl.step(T0, state(), occ("camera", [0] * 9), occ("lidar", [0, 0, .5, 0, 0, 0, 0, 0, .5]))
+    assert out.decision.chosen_sector == 4
+    assert math.degrees(out.command.yaw_rad) == pytest.approx(10.0)
+
+
+@pytest.mark.parametrize("p, goal_deg, turn_deg", [
+    ([0] * 9, 3.0, 3.0),  # inside the median sector: straight to it
+    ([0] * 9, -30.0, -30.0),
+    ([0, 0, 0, .4, 0, 0, 0, 0, 0], 30.0, 5.0),  # the next sector is occupied: half a sector
+    ([0, .3, 0, 0, 0, 0, 0, 0, 0], 40.0, 20.0),
+    ([0] * 9, 170.0, 40.0),  # never past the outermost sector's centre
+])
+def test_paper_goal_turn_is_bounded_by_view_and_occupancy(p, goal_deg, turn_deg):
+    got = paper_goal_turn_rad(np.array(p, float), math.radians(goal_deg), 0.0, FOV)
+    assert math.degrees(got) == pytest.approx(turn_deg)
+
+
+def test_paper_literal_keeps_the_current_yaw_on_the_median():
+    pl = planner(*planner_preset("paper-literal"))
+    pl.set_goal(Goal(T0, 1, (10.0, 10.0, 2.0), 4.5, 1.0, None), state())
+    out = pl.step(T0, state(yaw=0.2), occ("camera", [0] * 9), occ("lidar", [0] * 9))
+    assert out.decision.chosen_sector == 4
+    assert out.command.yaw_rad == pytest.approx(0.2)
+    assert out.command.course_rad == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("chosen", range(M))
+def test_the_paper_yaw_step_brings_the_chosen_sector_ahead(chosen):
+    from foam_common.sectors import centre_bearings_rad
+    turn = paper_yaw_rad(0.0, chosen, M, math.radians(10))
+    assert turn == pytest.approx(centre_bearings_rad(M, FOV)[chosen])
 
 
 # ------------------------------------------------ foam

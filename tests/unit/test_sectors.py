@@ -6,10 +6,14 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import assume, given
+from hypothesis import strategies as st
 
 from foam_common.sectors import (
+    bearing_of_column,
     centre_bearings_rad,
-    check_sectors,
+    column_of_bearing,
+    edge_bearings_rad,
     median_index,
     sector_of_bearing,
     sector_of_column,
@@ -32,13 +36,31 @@ def test_bearing_to_sector(bearing_deg, sector):
     assert int(sector_of_bearing(np.radians(bearing_deg), 9, FOV)) == sector
 
 
-def test_columns_and_bearings_agree_on_the_split():
-    # the leftmost column is sector 0, as is the leftmost (most positive) bearing
-    assert sector_of_column(np.array([0.0, 319.9, 320.0, 639.9]), 640, 9).tolist() == \
-        [0, 4, 4, 8]
+def test_camera_sector_edges_are_the_lidar_sector_edges():
+    # GIVEN a 640 px image over 90 deg: the sector edges in columns are where the
+    # pinhole model puts the bearings +-5, +-15, +-25, +-35 deg (not equal columns)
+    edges_u = column_of_bearing(edge_bearings_rad(9, FOV), 640, FOV)
+    assert edges_u[0] == pytest.approx(-0.5) and edges_u[-1] == pytest.approx(639.5)
+    widths = -np.diff(edges_u[::-1])
+    assert widths[4] == pytest.approx(2 * 320 * math.tan(math.radians(5)), rel=1e-9)
+    assert widths[0] > 1.7 * widths[4]  # the edge sectors are wider in pixels (1/cos^2)
+    # the column just inside each edge belongs to the sector on that side
+    for i, u in enumerate(edges_u[1:-1]):
+        assert sector_of_column(np.array([u - 0.01, u + 0.01]), 640, 9, FOV).tolist() == \
+            [i, i + 1]
 
 
-def test_even_or_zero_sector_counts_are_refused():
-    with pytest.raises(ValueError, match="odd"):
-        check_sectors(8)
-    assert check_sectors(9) == 9
+@given(st.floats(-44.99, 44.99), st.sampled_from([(640, 9), (320, 9), (1280, 15), (641, 5)]))
+def test_a_bearing_falls_in_the_same_sector_for_camera_and_lidar(bearing_deg, geometry):
+    width, m = geometry
+    b = math.radians(bearing_deg)
+    # exactly on an edge, a float round trip may cross it: that is no disagreement
+    assume(np.abs(edge_bearings_rad(m, FOV) - b).min() > 1e-9)
+    u = column_of_bearing(b, width, FOV)
+    assert bearing_of_column(u, width, FOV) == pytest.approx(b, abs=1e-9)
+    assert int(sector_of_column(u, width, m, FOV)) == int(sector_of_bearing(b, m, FOV))
+
+
+def test_columns_left_to_right_are_sectors_left_to_right():
+    assert sector_of_column(np.array([-0.5, 0.0, 319.5, 639.0, 639.5]), 640, 9,
+                            FOV).tolist() == [0, 0, 4, 8, 8]
