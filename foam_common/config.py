@@ -38,7 +38,9 @@ else:  # pragma: no cover
 log = logging.getLogger(__name__)
 
 ALGORITHM_MODES = ("paper", "foam")
-PLANNER_MODES = ("paper", "foam", "straight")
+# foam: the speed-keeping dynamic-window planner; sector: the earlier sector planner;
+# px4-cp, ardupilot-bendyruler: the autopilots' reactive avoidance, as baselines
+PLANNER_MODES = ("paper", "foam", "sector", "px4-cp", "ardupilot-bendyruler", "straight")
 
 
 class ConfigError(ValueError):
@@ -129,7 +131,9 @@ class LidarConfig:
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    mode: str = opt("foam", "paper = the paper exactly; foam = with extensions; straight = "
+    mode: str = opt("foam", "paper = the paper; foam = the speed-keeping planner "
+                    "(docs/algorithm.md); sector = the earlier sector planner; px4-cp, "
+                    "ardupilot-bendyruler = the autopilots' avoidance as baselines; straight = "
                     "no avoidance (the floor of any comparison)", choices=PLANNER_MODES)
     w_camera: float = opt(0.5, "eq. 3 camera weight w_C (w_C + w_L = 1)", lo=0.0, hi=1.0)
     w_lidar: float = opt(0.5, "eq. 3 lidar weight w_L", lo=0.0, hi=1.0)
@@ -149,7 +153,17 @@ class PlannerConfig:
     hysteresis: bool | None = opt(None, "keep the chosen sector unless clearly beaten")
     hysteresis_cost: float = opt(0.08, "cost advantage needed to switch sector", lo=0.0, hi=1.0)
     clearance: bool | None = opt(None, "block sectors whose corridor is too short (auto: foam)")
-    vehicle_radius_m: float = opt(0.3, "collision radius of the vehicle", lo=0.0, hi=5.0)
+    vehicle_radius_m: float = opt(0.3, "collision radius of the vehicle (foam)", lo=0.0, hi=5.0)
+    safety_margin_m: float = opt(0.25, "foam: kept free beyond the radius along every "
+                                 "trajectory, its stop included", lo=0.0, hi=5.0)
+    tilt_max_deg: float = opt(35.0, "the autopilot's tilt limit: the acceleration foam may "
+                              "assume is g tan(tilt) (PX4 MPC_TILTMAX_AIR, ArduPilot "
+                              "ANGLE_MAX)", lo=5.0, hi=70.0)
+    command_delay_s: float = opt(0.15, "foam: from a decision to the autopilot acting on it "
+                                 "(transport, setpoint period, attitude response), added to "
+                                 "the scan's age", lo=0.0, hi=2.0)
+    lookahead: bool | None = opt(None, "foam: prefer courses that stay free far ahead, to the "
+                                 "lidar's range (auto: on)")
     speed_scaling: bool | None = opt(None, "slow down to stop within free space (auto: foam)")
     max_decel_m_s2: float = opt(4.0, "braking the speed scaling may assume", lo=0.1, hi=30.0)
     reaction_time_s: float = opt(0.5, "latency + controller lag allowed for when braking",
@@ -260,7 +274,9 @@ class FoamConfig:
 
 # Planner variants compared side by side by `foam evaluate`: name -> overrides.
 PLANNER_SWITCHES = ("goal_directed", "hysteresis", "clearance", "speed_scaling",
-                    "stop_when_blocked", "unknown_as_occupied", "escape")
+                    "unknown_as_occupied", "escape", "lookahead")
+SECTOR_SWITCHES = ("goal_directed", "hysteresis", "clearance", "speed_scaling",
+                   "stop_when_blocked", "unknown_as_occupied", "escape")
 PAPER = ("planner.mode=paper", "camera.mode=paper", "lidar.mode=paper")
 FOAM = ("planner.mode=foam", "camera.mode=foam", "lidar.mode=foam")
 PLANNER_PRESETS: dict[str, tuple[str, ...]] = {
@@ -272,9 +288,16 @@ PLANNER_PRESETS: dict[str, tuple[str, ...]] = {
     "lidar-only": (*FOAM, "planner.w_camera=0", "planner.w_lidar=1"),
     "camera-only": (*FOAM, "planner.w_camera=1", "planner.w_lidar=0"),
     "straight": ("planner.mode=straight",),
-    "foam-sweep": (*FOAM, "planner.turn_sweep=true"),
+    "foam-sector": (*FOAM, "planner.mode=sector"),
+    "foam-sweep": (*FOAM, "planner.mode=sector", "planner.turn_sweep=true"),
+    "px4-cp": (*FOAM, "planner.mode=px4-cp", "planner.w_camera=0", "planner.w_lidar=1"),
+    "ardupilot-bendyruler": (*FOAM, "planner.mode=ardupilot-bendyruler", "planner.w_camera=0",
+                             "planner.w_lidar=1"),
     **{f"foam-no-{s.replace('_', '-')}": (*FOAM, f"planner.{s}=false")
        for s in PLANNER_SWITCHES},
+    **{f"foam-sector-no-{s.replace('_', '-')}": (*FOAM, "planner.mode=sector",
+                                                f"planner.{s}=false")
+       for s in SECTOR_SWITCHES},
 }
 
 
@@ -285,8 +308,9 @@ def planner_preset(name: str) -> tuple[str, ...]:
 
 
 def resolve_switch(value: bool | None, mode: str) -> bool:
-    """An extension switch: explicit True/False wins; ``None`` (auto) is on in foam mode."""
-    return (mode == "foam") if value is None else bool(value)
+    """An extension switch: explicit True/False wins; ``None`` (auto) is on in every mode
+    but paper (and the paper's is the only one that reads them off)."""
+    return (mode != "paper") if value is None else bool(value)
 
 
 # ---------------------------------------------------------------- parsing

@@ -132,6 +132,20 @@ class SectorOccupancy(_Message):
     feature_count: tuple[int, ...] = spec(lo=0, same_len="occupancy")
     nearest_range_m: tuple[float, ...] = spec(lo=0.0, inf=True, same_len="occupancy")
     free_distance_m: tuple[float, ...] = spec(lo=0.0, inf=True, same_len="occupancy")
+    # The lidar's whole scan for planners that look beyond the sectors: per bearing bin all
+    # round (bin k centred on -pi + (k + 0.5) * 2 pi / K, FLU), the nearest obstacle return
+    # (+inf: none, to the sensor's full range) and how far the lidar could see there (+inf,
+    # or the range at which a tilted beam met the ground). None from the camera.
+    polar_range_m: np.ndarray | None = spec(default=None, optional=True, dtype="float32",
+                                            max_len=MAX_BEAMS, nonfinite_ok=True)
+    polar_seen_m: np.ndarray | None = spec(default=None, optional=True, dtype="float32",
+                                           same_len="polar_range_m", nonfinite_ok=True)
+
+    def __post_init__(self) -> None:
+        for name in ("polar_range_m", "polar_seen_m"):
+            v = getattr(self, name)
+            if v is not None and not (np.asarray(v) >= 0).all():  # NaN fails >= too
+                raise ValueError(f"SectorOccupancy.{name}: a negative or NaN range")
 
     @property
     def sectors(self) -> int:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 
 from foam_common.config import FoamConfig
 from foam_common.messages import EpisodeResult, SectorOccupancy
@@ -33,6 +34,7 @@ class Pipeline:
     def run(self, episode: Episode, keep_decisions: bool = False) -> EpisodeResult:
         # at tick 0 perception has no state yet, exactly as the services have none
         prev_state = None
+        states: deque = deque(maxlen=2)  # what the lidar node holds: the two newest states
         self.planner.set_goal(episode.goal(), None)
         while True:
             t0 = time.perf_counter()
@@ -40,12 +42,13 @@ class Pipeline:
             if image is not None:
                 self.camera_occ = perceive_image(self.camera, image, prev_state)
             if scan is not None:
-                self.lidar_occ = perceive_scan(self.lidar, scan, prev_state)
+                self.lidar_occ = perceive_scan(self.lidar, scan, tuple(states))
             state = episode.state()
             out = self.planner.step(state.stamp_ns, state, self.camera_occ, self.lidar_occ)
             if keep_decisions:
                 self.decisions.append(out.decision)
             episode.apply(out.command, (time.perf_counter() - t0) * 1e3)
             prev_state = state
+            states.append(state)
             if episode.advance():
                 return episode.result()

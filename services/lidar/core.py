@@ -17,7 +17,9 @@ Beyond eq. 2 the core also reports, per sector, the nearest return and the
 ``free_distance_m``: how far a disc of radius ``corridor_half_width_m`` can travel
 along *any* heading inside the sector (the minimum over rays across its span) before it
 touches any return of the whole 360 deg scan. The planner's clearance margin and
-speed scaling use it.
+speed scaling use it. And the whole scan, uncapped: the nearest return per degree all
+round (``polar_range_m``) and how far each degree could see (``polar_seen_m``), for a
+planner that looks further than the sectors.
 
 Ground filter (``filter_ground``): the lidar is body-mounted, so when the vehicle
 pitches or rolls its beams slope and can hit the ground. Given roll, pitch and height
@@ -30,6 +32,7 @@ nearest ground hit (pitched 30 deg nose-down at 2 m, the lidar sees 3.5 m ahead)
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -38,6 +41,8 @@ from foam_common.messages import LidarScan, SectorOccupancy, VehicleState
 from foam_common.sectors import sector_of_bearing, wrap_angle
 
 FREE_RANGE_M = 30.0  # beyond this a corridor counts as free (+inf): 3x d_max
+EXTRAPOLATE_MAX_S = 0.1  # the attitude is run ahead to the scan's stamp at most this far
+POLAR_BINS = 360  # the 360 deg profile for planners: 1 deg bins (a 0.3 m trunk at 17 m)
 
 
 class LidarCore:
@@ -64,6 +69,7 @@ class LidarCore:
             ang = wrap_angle(ang)  # type: ignore[arg-type]
             self._cos, self._sin = np.cos(ang), np.sin(ang)
             self._sector = sector_of_bearing(ang, self.m, self.hfov)
+            self._polar_bin = polar_bin(ang)
             self._geometry_key = key
         return self._cos, self._sin, self._sector
 
@@ -119,6 +125,13 @@ class LidarCore:
             visible = np.full(m, np.inf)
             np.minimum.at(visible, sector[seen], horizontal)
             free = np.minimum(free, visible)
+        # the whole scan, binned all round and uncapped, for planners that look further
+        polar = np.full(POLAR_BINS, np.inf, np.float32)
+        np.minimum.at(polar, self._polar_bin[valid], r[valid].astype(np.float32))
+        polar_seen = np.full(POLAR_BINS, np.inf, np.float32)
+        if ground.any():
+            np.minimum.at(polar_seen, self._polar_bin[ground],
+                          (r[ground] * math.cos(pitch_rad)).astype(np.float32))
         self._seq += 1
         return SectorOccupancy(
             stamp_ns=scan.stamp_ns, seq=self._seq, source="lidar", hfov_rad=self.hfov,
@@ -126,7 +139,8 @@ class LidarCore:
             unknown=tuple(bool(b == 0) for b in beams),
             feature_count=(0,) * m,
             nearest_range_m=tuple(float(x) for x in nearest),
-            free_distance_m=tuple(float(x) for x in free))
+            free_distance_m=tuple(float(x) for x in free),
+            polar_range_m=polar, polar_seen_m=polar_seen)
 
     def _free_distance(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
         """Distance a disc of the corridor's half-width travels along each sector centre."""
@@ -144,10 +158,44 @@ class LidarCore:
         return np.maximum(per_sector, 0.0)
 
 
-def perceive_scan(core: LidarCore, scan: LidarScan, state: VehicleState | None
-                  ) -> SectorOccupancy:
-    """The lidar node's work on one scan, given the newest state (or none)."""
-    if state is None:
+def polar_bin(bearing_rad: np.ndarray, bins: int = POLAR_BINS) -> np.ndarray:
+    """The polar profile's bin of each FLU bearing (bin 0 starts at -pi)."""
+    k = np.floor((wrap_angle(np.asarray(bearing_rad)) + math.pi) / (2 * math.pi) * bins)
+    return np.clip(k.astype(np.int64), 0, bins - 1)
+
+
+def polar_bearings_rad(bins: int = POLAR_BINS) -> np.ndarray:
+    """Centre bearing of each bin of the polar profile."""
+    return -math.pi + (np.arange(bins) + 0.5) * (2 * math.pi / bins)
+
+
+def attitude_at(states: Sequence[VehicleState], stamp_ns: int) -> tuple[float, float, float]:
+    """(roll, pitch, height) at ``stamp_ns``, extrapolated from the two newest states.
+
+    The newest state a driver holds is older than its scan, and a multirotor pitches at
+    100+ deg/s when it accelerates: 3 deg of pitch error at 6 m puts a ground hit 0.3 m
+    above the ground, which is an obstacle for the ground filter (phantom trunks ahead
+    at every hard start, seen in the sim). The extrapolation is limited to
+    ``EXTRAPOLATE_MAX_S`` so a stale state is not run far ahead.
+    """
+    new = states[-1]
+    att = np.array([new.roll_rad, new.pitch_rad, new.position_enu_m[2]])
+    if len(states) >= 2 and states[-2].stamp_ns < new.stamp_ns:
+        old = states[-2]
+        dt = (new.stamp_ns - old.stamp_ns) / 1e9
+        ahead = min(max((stamp_ns - new.stamp_ns) / 1e9, 0.0), EXTRAPOLATE_MAX_S)
+        rate = (att - np.array([old.roll_rad, old.pitch_rad, old.position_enu_m[2]])) / dt
+        att = att + rate * ahead
+    return float(att[0]), float(att[1]), float(att[2])
+
+
+def perceive_scan(core: LidarCore, scan: LidarScan,
+                  states: Sequence[VehicleState] | VehicleState | None) -> SectorOccupancy:
+    """The lidar node's work on one scan, given the newest states (oldest first; or one
+    state, or none): the attitude is taken at the scan's stamp."""
+    if isinstance(states, VehicleState):
+        states = (states,)
+    if not states:
         return core.process(scan)
-    return core.process(scan, roll_rad=state.roll_rad, pitch_rad=state.pitch_rad,
-                        height_m=state.position_enu_m[2])
+    roll, pitch, height = attitude_at(states, scan.stamp_ns)
+    return core.process(scan, roll_rad=roll, pitch_rad=pitch, height_m=height)

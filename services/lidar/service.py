@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from collections import deque
 
 from foam_common import messages as m
 from foam_common.bus import Latest
@@ -23,7 +24,10 @@ class LidarService(Service):
     def setup(self) -> None:
         c = self.cfg.lidar
         self.core = LidarCore(c)
-        self.state: Latest[m.VehicleState] = self.bus.latest(self.keys.state, m.VehicleState)
+        # the two newest states: the attitude is extrapolated to each scan's stamp
+        self.states: deque[m.VehicleState] = deque(maxlen=2)
+        self.bus.subscribe(self.keys.state, m.VehicleState,
+                           lambda s, _arrived: self.states.append(s))
         self.out = self.bus.publisher(self.keys.lidar_occupancy)
         self.device: ReconnectingRplidar | None = None
         if c.source == "zenoh":
@@ -47,7 +51,7 @@ class LidarService(Service):
         if self.device is None:
             scan = self.scans.wait_newest(WAIT_S, self.counters)
             if scan is not None:
-                self.out.put(perceive_scan(self.core, scan, self.state.get()))
+                self.out.put(perceive_scan(self.core, scan, tuple(self.states)))
             return
         for turn in self.device.poll():
             angle_min, increment, ranges = turn_to_ranges(turn, self.cfg.lidar.mount_yaw_deg)
@@ -57,7 +61,7 @@ class LidarService(Service):
                                angle_increment_rad=increment,
                                range_max_m=info.range_max_m if info else 40.0, ranges_m=ranges)
             self.scan_out.put(scan)
-            self.out.put(perceive_scan(self.core, scan, self.state.get()))
+            self.out.put(perceive_scan(self.core, scan, tuple(self.states)))
             self.counters.add("turns")
         if self.device.driver is None:  # logged once per loss, and in the status
             self.mode.set("device lost", self.device.last_error)

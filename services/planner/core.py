@@ -57,6 +57,7 @@ from foam_common.messages import (
 )
 from foam_common.runtime import is_stale
 from foam_common.sectors import centre_bearings_rad, median_index, sector_of_bearing, wrap_angle
+from services.planner.fast import FastPlanner
 
 EQUAL_OCCUPANCY = 1e-9  # minYawCost's "P = P_min", with room for float rounding
 K_GOAL = 0.6  # cost of the full field of view of deviation from the desired bearing
@@ -193,6 +194,10 @@ class PlannerCore:
         self.unknown_as_occupied = resolve_switch(cfg.unknown_as_occupied, mode)
         self.escape = resolve_switch(cfg.escape, mode)
         self.bearings = centre_bearings_rad(sectors, hfov_rad)
+        self.fast = FastPlanner(cfg, sectors, hfov_rad,
+                                lookahead=resolve_switch(cfg.lookahead, mode),
+                                clearance=self.clearance, hysteresis=self.hysteresis,
+                                speed_scaling=self.speed_scaling, escape=self.escape)
         self.goal: Goal | None = None
         self._start = np.zeros(2)
         self._seq = 0
@@ -219,6 +224,7 @@ class PlannerCore:
         self._progress.clear()
         self._escape_side = 0
         self._failsafe_sent = False
+        self.fast.reset()
 
     def clear_goal(self) -> None:
         self.goal = None
@@ -239,6 +245,7 @@ class PlannerCore:
             return self._failsafe(now_ns, "camera and lidar stale")
         self._failsafe_sent = False
         source_ns = min(x.stamp_ns for x in (camera, lidar, state) if x is not None)
+        self.fast.note_state(state)
 
         goal = self.goal
         pos = np.array(state.position_enu_m[:2])
@@ -288,10 +295,42 @@ class PlannerCore:
             cmd = self._command(now_ns, source_ns, cap, yaw_cmd, yaw_cmd, altitude)
             return self._output(now_ns, cmd, mode, sensors, "paper minYawCost", source_ns,
                                 p=p, chosen=chosen, desired=med, cap=cap, dist=dist)
-        return self._plan_foam(now_ns, source_ns, state, p, blind, sensors, lidar, cap,
-                               cruise, altitude, pos, goal_xy, goal_bearing, dist)
+        if cfg.mode == "foam" and lidar is not None and lidar.polar_range_m is not None:
+            return self._plan_fast(now_ns, source_ns, state, p, blind, sensors, lidar, cap,
+                                   cruise, altitude, pos, goal_xy, goal_bearing, dist)
+        # the sector planner; also foam's without a lidar scan (camera-only, capped)
+        return self._plan_sector(now_ns, source_ns, state, p, blind, sensors, lidar, cap,
+                                 cruise, altitude, pos, goal_xy, goal_bearing, dist)
 
-    def _plan_foam(self, now_ns: int, source_ns: int, state: VehicleState, p: np.ndarray,
+    def _plan_fast(self, now_ns: int, source_ns: int, state: VehicleState, p: np.ndarray,
+                   blind: np.ndarray, sensors: str, lidar: SectorOccupancy, cap: float,
+                   cruise: float, altitude: float, pos: np.ndarray, goal_xy: np.ndarray,
+                   goal_bearing: float, dist: float) -> PlanOutput:
+        yaw = state.yaw_rad
+        goal_course = yaw + goal_bearing
+        if self.goal_directed:
+            desired = goal_course
+        else:  # back to the start-goal line
+            carrot = carrot_enu(pos, self._start, goal_xy, self.cfg.carrot_m)
+            desired = math.atan2(carrot[1] - pos[1], carrot[0] - pos[0])
+        c = self.fast.plan(now_ns, state, lidar, p, blind, cruise, cap, desired, goal_xy, dist)
+        rel = wrap_angle(c.course_rad - yaw)
+        chosen = int(sector_of_bearing(rel, self.m, self.hfov))
+        half = self.hfov / 2
+        desired_sector = int(sector_of_bearing(
+            np.clip(wrap_angle(desired - yaw), -half, half), self.m, self.hfov))
+        if c.speed_m_s <= 0:
+            mode = "stop"
+        elif abs(wrap_angle(c.course_rad - desired)) < math.radians(10) and not c.escaping:
+            mode = "cruise"
+        else:
+            mode = "avoid"
+        cmd = self._command(now_ns, source_ns, c.speed_m_s, c.course_rad, c.yaw_rad, altitude)
+        return self._output(now_ns, cmd, mode, sensors, c.reason, source_ns, p=p,
+                            blocked=blind, chosen=chosen, desired=desired_sector,
+                            cap=c.speed_m_s, dist=dist)
+
+    def _plan_sector(self, now_ns: int, source_ns: int, state: VehicleState, p: np.ndarray,
                    blind: np.ndarray, sensors: str, lidar: SectorOccupancy | None, cap: float,
                    cruise: float, altitude: float, pos: np.ndarray, goal_xy: np.ndarray,
                    goal_bearing: float, dist: float) -> PlanOutput:

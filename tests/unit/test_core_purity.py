@@ -10,16 +10,21 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 FORBIDDEN = {"zenoh", "msgpack", "pymavlink", "pybullet"}
 CORES = sorted(REPO.glob("services/*/core.py"))
+# the planner's core is split in pure modules beside it
+PURE = sorted({*CORES, *REPO.glob("services/planner/*.py")} - {
+    REPO / "services/planner/service.py", REPO / "services/planner/__init__.py"})
 
 
-def imported_modules(path: Path) -> set[str]:
+def imported_modules(path: Path, depth: int = 1) -> set[str]:
+    """Top-level names imported (``depth`` dotted parts of each), inside functions too."""
     tree = ast.parse(path.read_text())
     names = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            names |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module.split(".")[0])
+            names |= {".".join(a.name.split(".")[:depth]) for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0, f"{path}: a relative import"
+            names.add(".".join(node.module.split(".")[:depth]))
     return names
 
 
@@ -27,14 +32,16 @@ def test_there_are_cores():
     assert {p.parent.name for p in CORES} >= {"camera", "lidar", "planner"}
 
 
-@pytest.mark.parametrize("path", CORES, ids=lambda p: p.parent.name)
+@pytest.mark.parametrize("path", PURE, ids=lambda p: f"{p.parent.name}/{p.stem}")
 def test_core_imports_no_middleware(path):
     assert not imported_modules(path) & FORBIDDEN
 
 
-@pytest.mark.parametrize("path", CORES, ids=lambda p: p.parent.name)
-def test_core_imports_only_foam_common_of_the_project(path):
-    own = {n for n in imported_modules(path) if n in {"services", "sim", "foam_cli"}}
+@pytest.mark.parametrize("path", PURE, ids=lambda p: f"{p.parent.name}/{p.stem}")
+def test_core_imports_only_foam_common_and_its_own_pure_modules(path):
+    mine = {f"services.{path.parent.name}.{q.stem}" for q in PURE if q.parent == path.parent}
+    own = {n for n in imported_modules(path, depth=3)
+           if n.split(".")[0] in {"services", "sim", "foam_cli"} and n not in mine}
     assert not own, f"{path} imports {own}"
 
 

@@ -1,0 +1,451 @@
+"""The speed-keeping planner (``planner.mode = foam``): a dynamic window over the whole scan.
+
+FOAM's promise is avoidance at a constant high speed by steering. The sector planner
+(``planner.mode = sector``) looks at nine 10 deg wedges a few metres deep and brakes
+into a trunk's corridor before turning; this one looks at the lidar's whole range all
+round and at what the vehicle can really do, and steers early.
+
+One decision, as in the dynamic window approach (Fox, Burgard and Thrun 1997) with a
+multirotor's dynamics instead of a wheeled robot's arcs:
+
+1. **Obstacles.** The lidar's polar profile (the nearest return per degree all round,
+   uncapped: an RPLIDAR S1 sees 40 m) is placed in the world with the pose the vehicle
+   had when the scan was taken (at 10 m/s a 0.1 s old scan is 1 m behind), and a
+   Euclidean distance field is computed once per scan over the returns of the scans of
+   the last ``SCAN_MEMORY_S``. The memory matters because the lidar tilts with the
+   vehicle: accelerating at 7 m/s pitches the nose ~20 deg down and the beams ahead meet
+   the ground 5 m out, so one scan alone neither sees the tree at 8 m nor the free
+   space behind it, and judging by that scan alone made the vehicle brake, level off,
+   see again, accelerate and pitch down: a 3 Hz limit cycle of the speed.
+2. **Candidates.** Velocity commands: world courses every 5 deg all round, and the goal's
+   own course, times speeds (the cruise speed, fractions of it, a creep speed).
+3. **Rollout.** Each candidate is flown with the vehicle's velocity loop: a first-order
+   lag of time constant ``tau`` (PX4: 1 / MPC_XY_VEL_P_ACC) whose acceleration saturates
+   at the tilt limit, ``g tan(tilt)``. The velocity then moves along a straight line in
+   velocity space, so position and velocity are closed-form in time (:func:`lag_rollout`).
+   First the decision's delay (the scan's age + ``command_delay_s``) on the previous
+   command, then the candidate for ``COMMIT_S``, then a full stop with the same model.
+4. **Admissible** when that whole trajectory -- including the stop -- keeps the vehicle's
+   radius plus ``safety_margin_m`` from every return and stays where the lidar could see
+   (a tilted beam that met the ground saw nothing beyond). Since every decision keeps a
+   way to stop inside known free space, braking is only needed when no steerable way
+   exists, and then it is always possible.
+5. **Cost** of an admissible candidate, lowest wins:
+   ``1 - (v / v_cruise) cos(course - desired)`` (velocity made good towards the goal)
+   ``+ K_GAP exp(-free / GAP_SCALE_M)`` (look-ahead: how far the course stays free, to the
+   lidar's full range: steer into long gaps while they are far away)
+   ``+ K_CLEAR exp(-(clearance - radius) / CLEAR_SCALE_M)`` (keep away from trunks)
+   ``+ K_FUSED P(course)`` (eq. 3's fused occupancy of the sector the course lies in, so
+   the camera has a say; outside the camera's view the largest P)
+   ``+ K_TURN |course - previous course| / pi`` (hysteresis against dithering).
+6. **Nothing admissible**: brake (speed 0) with the nose on the longest free course, so
+   the camera looks where the vehicle will go next.
+
+Escape (``escape``): no progress for a while means a trap (a bugtrap's U, a dead end in
+town) that no local choice leaves. Then the desired course comes from a wavefront over
+the distance field's free cells towards the goal (:func:`wavefront_course`): the way out
+of the U along its walls, until the vehicle is clearly closer to the goal than where it
+got stuck.
+
+All numpy/OpenCV, time passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from foam_common.config import PlannerConfig
+from foam_common.messages import SectorOccupancy, VehicleState
+from foam_common.sectors import sector_of_bearing, wrap_angle
+
+G = 9.81
+COURSE_STEP_RAD = math.radians(5.0)  # candidate courses all round
+SPEED_FRACTIONS = (1.0, 0.8, 0.6, 0.4, 0.25)  # of the cruise speed
+CREEP_M_S = 0.6  # and a crawl for tight spots
+COMMIT_S = 0.3  # a candidate is flown this long before its stop is checked: 3 decision
+#                 periods of a 10 Hz lidar, so a late scan never finds the vehicle committed
+#                 to a course it cannot leave
+SAMPLE_DT_S = 0.06  # rollout sampling (0.6 m at 10 m/s, less than the safety margin * 2)
+STOPPED_M_S = 0.1
+GRID_RES_M = 0.2  # distance field cell
+GRID_HALF_M = 24.0  # the field covers +-24 m around the scan's origin
+LOOK_STEP_M = 0.4  # look-ahead ray march step
+LOOK_MAX_M = 22.0
+K_GAP, GAP_SCALE_M = 0.6, 8.0
+K_CLEAR, CLEAR_SCALE_M = 0.35, 0.5
+K_FUSED = 0.3
+K_TURN = 0.1
+STATE_HISTORY_S = 1.5  # poses kept to place a scan where it was taken
+SCAN_MEMORY_S = 1.0  # scans whose returns and sight still count (a static world)
+STALL_WINDOW_S = 4.0  # escape: less than STALL_PROGRESS_M towards the goal in this long
+STALL_PROGRESS_M = 1.0
+ESCAPE_MAX_S = 20.0
+ESCAPE_EXIT_GAIN_M = 1.0
+GOAL_DECEL_SHARE = 0.5  # the final approach brakes at half the tilt limit's deceleration
+GOAL_PASS_M = 0.6  # a velocity passing this close to the goal needs no slowing down
+WAVEFRONT_EVERY_S = 0.5
+WAVEFRONT_RES_M = 0.4
+WAVEFRONT_LOOK_M = 2.0  # the escape course points at the best cell this far away
+
+
+@dataclass(frozen=True)
+class Choice:
+    """What one decision chose, for the decision message and the tests."""
+
+    course_rad: float  # world (ENU) course of the velocity
+    speed_m_s: float
+    yaw_rad: float
+    admissible: int  # admissible candidates (0: nothing is, the vehicle brakes)
+    escaping: bool
+    reason: str
+
+
+def lag_rollout(v0: np.ndarray, v_cmd: np.ndarray, t: np.ndarray, tau_s: float,
+                a_max_m_s2: float) -> tuple[np.ndarray, np.ndarray]:
+    """Displacement and velocity of a first-order velocity loop with saturated acceleration.
+
+    ``v0`` (C, 2) initial velocities, ``v_cmd`` (C, 2) commands, ``t`` (K,) times: returns
+    displacement (C, K, 2) and velocity (C, K, 2). The acceleration ``(v_cmd - v) / tau``,
+    limited to ``a_max``, always points at ``v_cmd``, so the velocity runs along the
+    straight line from ``v0`` to ``v_cmd``: the error's magnitude falls linearly at
+    ``a_max`` while above ``a_max tau``, then decays exponentially.
+    """
+    d = v0 - v_cmd
+    e0 = np.hypot(d[:, 0], d[:, 1])[:, None]  # (C, 1)
+    unit = np.divide(d, e0, out=np.zeros_like(d), where=e0 > 1e-9)[:, None, :]
+    e1 = np.minimum(e0, a_max_m_s2 * tau_s)
+    t1 = (e0 - e1) / a_max_m_s2
+    tt = t[None, :]
+    sat = tt < t1
+    decay = np.exp(-np.maximum(tt - t1, 0.0) / tau_s)
+    e = np.where(sat, e0 - a_max_m_s2 * tt, e1 * decay)
+    integral = np.where(sat, e0 * tt - 0.5 * a_max_m_s2 * tt * tt,
+                        e0 * t1 - 0.5 * a_max_m_s2 * t1 * t1 + e1 * tau_s * (1.0 - decay))
+    vel = v_cmd[:, None, :] + unit * e[..., None]
+    disp = v_cmd[:, None, :] * tt[..., None] + unit * integral[..., None]
+    return disp, vel
+
+
+def stop_time_s(speed_m_s: np.ndarray, tau_s: float, a_max_m_s2: float) -> np.ndarray:
+    """Time the same loop takes from ``speed_m_s`` down to STOPPED_M_S."""
+    e1 = np.minimum(speed_m_s, a_max_m_s2 * tau_s)
+    t1 = (speed_m_s - e1) / a_max_m_s2
+    return t1 + tau_s * np.log(np.maximum(e1, STOPPED_M_S) / STOPPED_M_S)
+
+
+def arrival_speed_m_s(pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, decel_m_s2: float,
+                      pass_m: float) -> float:
+    """The speed allowed on the way in: unlimited while the current velocity already
+    passes within ``pass_m`` of the goal; otherwise one from which the vehicle can stop
+    at the goal, so it turns onto the goal instead of circling it (a vehicle at 10 m/s
+    turns on a 15 m circle)."""
+    to_goal = goal - pos
+    dist = float(np.hypot(*to_goal))
+    speed = float(np.hypot(*vel))
+    if speed > 0.5:
+        along = float(np.dot(to_goal, vel)) / speed
+        miss = abs(float(to_goal[0] * vel[1] - to_goal[1] * vel[0])) / speed
+        if along > 0 and miss < pass_m:
+            return math.inf
+    return math.sqrt(2 * decel_m_s2 * dist)
+
+
+class DistanceField:
+    """Distance to the nearest return on a world-aligned grid around one scan's origin."""
+
+    def __init__(self, points_xy: np.ndarray, origin_xy: np.ndarray) -> None:
+        n = round(2 * GRID_HALF_M / GRID_RES_M)
+        self.n, self.origin = n, origin_xy - GRID_HALF_M  # world xy of cell (0, 0)'s corner
+        free = np.full((n, n), 255, np.uint8)
+        if len(points_xy):
+            ij = np.floor((points_xy - self.origin) / GRID_RES_M).astype(np.int64)
+            inside = ((ij >= 0) & (ij < n)).all(axis=1)
+            free[ij[inside, 1], ij[inside, 0]] = 0  # rows are y
+        self.empty = bool(free.all())
+        if self.empty:
+            self.dist = np.full((n, n), np.inf, np.float32)
+        else:
+            # cell centres to the nearest occupied cell centre; a return lies anywhere in
+            # its cell, so half a cell's diagonal is taken off (never optimistic)
+            self.dist = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_5) * \
+                GRID_RES_M - GRID_RES_M * 0.71
+
+    def at(self, xy: np.ndarray) -> np.ndarray:
+        """Distance at world points (..., 2); beyond the grid: +inf (nothing known there
+        is an obstacle; the look-ahead stops at the grid's edge anyway)."""
+        ij = np.floor((xy - self.origin) / GRID_RES_M).astype(np.int64)
+        inside = ((ij >= 0) & (ij < self.n)).all(axis=-1)
+        ij = np.clip(ij, 0, self.n - 1)
+        return np.where(inside, self.dist[ij[..., 1], ij[..., 0]], np.inf)
+
+
+def wavefront_course(field: DistanceField, pos: np.ndarray, goal: np.ndarray,
+                     clear_m: float) -> float | None:
+    """The course out of a trap: the direction of the shortest way to the goal over the
+    field's free cells (those ``clear_m`` from every return), the cells at its edge
+    starting at their straight distance to the goal. None when no free way leaves."""
+    k = round(WAVEFRONT_RES_M / GRID_RES_M)
+    n = field.n // k
+    coarse = field.dist[: n * k, : n * k].reshape(n, k, n, k).min(axis=(1, 3))
+    free = coarse >= clear_m
+    res = WAVEFRONT_RES_M
+    gx, gy = np.meshgrid(field.origin[0] + (np.arange(n) + 0.5) * res,
+                         field.origin[1] + (np.arange(n) + 0.5) * res)  # [row = y, col = x]
+    cost = np.full((n, n), np.inf)
+    edge = np.zeros((n, n), bool)
+    edge[0, :] = edge[-1, :] = edge[:, 0] = edge[:, -1] = True
+    gi = np.floor((goal - field.origin) / res).astype(int)
+    if ((gi >= 0) & (gi < n)).all():
+        edge[gi[1], gi[0]] = True
+    seed = edge & free
+    cost[seed] = np.hypot(gx[seed] - goal[0], gy[seed] - goal[1])
+    diag = res * math.sqrt(2)
+    steps = [(0, 1, res), (0, -1, res), (1, 0, res), (-1, 0, res),
+             (1, 1, diag), (1, -1, diag), (-1, 1, diag), (-1, -1, diag)]
+    for _ in range(4 * n):
+        new = cost.copy()
+        for di, dj, c in steps:
+            shifted = np.full((n, n), np.inf)
+            src = cost[max(di, 0): n + min(di, 0), max(dj, 0): n + min(dj, 0)]
+            shifted[max(-di, 0): n + min(-di, 0), max(-dj, 0): n + min(-dj, 0)] = src + c
+            np.minimum(new, shifted, out=new)
+        new[~free] = np.inf
+        if np.array_equal(new, cost):
+            break
+        cost = new
+    # the best cell on a ring around the vehicle
+    ring = np.hypot(gx - pos[0], gy - pos[1])
+    near = (np.abs(ring - WAVEFRONT_LOOK_M) < res) & np.isfinite(cost)
+    if not near.any():
+        return None
+    i = np.argmin(np.where(near, cost, np.inf))
+    return math.atan2(gy.flat[i] - pos[1], gx.flat[i] - pos[0])
+
+
+class FastPlanner:
+    """The dynamic-window decision; stateful over the flight (previous course, poses,
+    the field of the last scan, escape)."""
+
+    def __init__(self, cfg: PlannerConfig, sectors: int, hfov_rad: float, *,
+                 lookahead: bool, clearance: bool, hysteresis: bool, speed_scaling: bool,
+                 escape: bool) -> None:
+        self.cfg, self.m, self.hfov = cfg, sectors, hfov_rad
+        self.lookahead, self.clearance, self.hysteresis = lookahead, clearance, hysteresis
+        self.speed_scaling, self.escape = speed_scaling, escape
+        self.a_max = G * math.tan(math.radians(cfg.tilt_max_deg))
+        self.tau = max(cfg.velocity_tau_s, 0.05)
+        self.radius = cfg.vehicle_radius_m
+        self.courses = np.arange(-math.pi, math.pi, COURSE_STEP_RAD)
+        self.reset()
+
+    def reset(self) -> None:
+        self._poses: deque[tuple[int, float, float, float]] = deque()
+        self._field: DistanceField | None = None
+        self._field_stamp: int | None = None
+        # the last scans: (stamp, returns in the world, origin, yaw, how far each bin saw)
+        self._scans: deque[tuple[int, np.ndarray, np.ndarray, float, np.ndarray]] = deque()
+        self._prev_course: float | None = None
+        self._last_cmd = np.zeros(2)
+        self._progress: deque[tuple[int, float]] = deque()
+        self._escape_since: int | None = None
+        self._escape_entry_m = math.inf
+        self._escape_course: float | None = None
+        self._wavefront_ns = -(10**18)
+
+    # ------------------------------------------------------------ inputs
+
+    def note_state(self, state: VehicleState) -> None:
+        self._poses.append((state.stamp_ns, *state.position_enu_m[:2], state.yaw_rad))
+        while self._poses and state.stamp_ns - self._poses[0][0] > STATE_HISTORY_S * 1e9:
+            self._poses.popleft()
+
+    def _pose_at(self, stamp_ns: int) -> tuple[float, float, float]:
+        best = self._poses[-1]
+        for p in reversed(self._poses):  # the newest pose not after the stamp
+            best = p
+            if p[0] <= stamp_ns:
+                break
+        return best[1], best[2], best[3]
+
+    def _update_field(self, lidar: SectorOccupancy) -> None:
+        if lidar.stamp_ns == self._field_stamp or lidar.polar_range_m is None:
+            return
+        x, y, yaw = self._pose_at(lidar.stamp_ns)
+        r = np.asarray(lidar.polar_range_m, np.float64)
+        k = r.size
+        bearing = -math.pi + (np.arange(k) + 0.5) * (2 * math.pi / k) + yaw
+        hit = np.isfinite(r) & (r < GRID_HALF_M * 1.5)
+        pts = np.stack([x + r[hit] * np.cos(bearing[hit]), y + r[hit] * np.sin(bearing[hit])],
+                       axis=1)
+        origin = np.array([x, y])
+        seen = np.asarray(lidar.polar_seen_m, np.float64) if lidar.polar_seen_m is not None \
+            else np.full(k, np.inf)
+        self._scans.append((lidar.stamp_ns, pts, origin, yaw, seen))
+        while lidar.stamp_ns - self._scans[0][0] > SCAN_MEMORY_S * 1e9:
+            self._scans.popleft()
+        self._field = DistanceField(np.concatenate([s[1] for s in self._scans]), origin)
+        self._field_stamp = lidar.stamp_ns
+
+    # ------------------------------------------------------------ one decision
+
+    def plan(self, now_ns: int, state: VehicleState, lidar: SectorOccupancy | None,
+             p_fused: np.ndarray, blind: np.ndarray, cruise_m_s: float, cap_m_s: float,
+             desired_rad: float, goal_xy: np.ndarray, dist_m: float) -> Choice:
+        """``desired_rad``: the world course the vehicle wants (the goal's, or a carrot's)."""
+        if lidar is not None:
+            self._update_field(lidar)
+        field = self._field
+        pos = np.array(state.position_enu_m[:2])
+        v0 = np.array(state.velocity_enu_m_s[:2])
+        yaw = state.yaw_rad
+        desired, escaping = self._escape(now_ns, dist_m, desired_rad, pos, goal_xy, field)
+        cap_m_s = min(cap_m_s, arrival_speed_m_s(pos, v0, goal_xy, GOAL_DECEL_SHARE * self.a_max,
+                                                 GOAL_PASS_M))
+
+        courses = np.append(self.courses, desired)
+        if self.speed_scaling:
+            speeds = sorted({min(cap_m_s, f * cruise_m_s) for f in SPEED_FRACTIONS} |
+                            {min(cap_m_s, CREEP_M_S)}, reverse=True)
+        else:
+            speeds = [cap_m_s, min(cap_m_s, CREEP_M_S)]
+        speeds = np.array([s for s in speeds if s > 0.05] or [0.0])
+        cc, ss = np.meshgrid(courses, speeds, indexing="ij")  # (H, S)
+        cc, ss = cc.ravel(), ss.ravel()
+        v_cmd = np.stack([ss * np.cos(cc), ss * np.sin(cc)], axis=1)
+
+        if field is None or field.empty:
+            clear = np.full(len(cc), np.inf)
+            ok = np.ones(len(cc), bool)
+            free_along = np.full(len(courses), np.inf)
+        else:
+            clear, ok = self._admissible(now_ns, lidar, field, pos, v0, v_cmd)
+            free_along = self._free_along(field, pos, courses) if self.lookahead else \
+                np.full(len(courses), np.inf)
+
+        if not ok.any():
+            # no steerable way: brake, nose on the longest free course
+            best = int(np.argmax(np.minimum(free_along, LOOK_MAX_M) +
+                                 0.1 * np.cos(courses - desired)))
+            course = float(courses[best])
+            self._prev_course = None
+            self._last_cmd = np.zeros(2)
+            return Choice(course, 0.0, course, 0, escaping, "no admissible way: braking")
+
+        dev = np.cos(cc - desired)
+        cost = 1.0 - (ss / max(cruise_m_s, 1e-6)) * dev
+        heading_index = np.repeat(np.arange(len(courses)), len(speeds))
+        if self.lookahead:
+            cost = cost + K_GAP * np.exp(-np.minimum(free_along, 1e3) / GAP_SCALE_M)[
+                heading_index]
+        if self.clearance:
+            cost = cost + K_CLEAR * np.exp(-np.maximum(np.minimum(clear, 1e3) - self.radius,
+                                                       0.0) / CLEAR_SCALE_M)
+        cost = cost + K_FUSED * self._fused_cost(p_fused, blind, cc - yaw)
+        if self.hysteresis and self._prev_course is not None:
+            cost = cost + K_TURN * np.abs(wrap_angle(cc - self._prev_course)) / math.pi
+        cost = np.where(ok, cost, np.inf)
+        i = int(np.argmin(cost))
+        course, speed = float(cc[i]), float(ss[i])
+        self._prev_course = course
+        self._last_cmd = v_cmd[i]
+        return Choice(course, speed, course, int(ok.sum()), escaping,
+                      "escape" if escaping else "dynamic window")
+
+    def _admissible(self, now_ns: int, lidar: SectorOccupancy | None, field: DistanceField,
+                    pos: np.ndarray, v0: np.ndarray, v_cmd: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """(clearance along each candidate's trajectory with its stop, admissible)."""
+        cfg, tau, a = self.cfg, self.tau, self.a_max
+        age_s = max(0.0, (now_ns - lidar.stamp_ns) / 1e9) if lidar is not None else 0.0
+        delay = cfg.command_delay_s + min(age_s, 0.5)
+        # the delay: the previous command still flies (shared by every candidate)
+        d_delay, v_delay = lag_rollout(v0[None], self._last_cmd[None], np.array([delay]),
+                                       tau, a)
+        p1, v1 = pos + d_delay[0, 0], v_delay[0, 0]
+        c = len(v_cmd)
+        t_commit = np.arange(1, math.ceil(COMMIT_S / SAMPLE_DT_S) + 1) * SAMPLE_DT_S
+        d_c, v_c = lag_rollout(np.repeat(v1[None], c, 0), v_cmd, t_commit, tau, a)
+        p2, v2 = p1 + d_c[:, -1], v_c[:, -1]
+        t_stop = float(stop_time_s(np.hypot(v2[:, 0], v2[:, 1]), tau, a).max())
+        t_brake = np.arange(1, math.ceil(t_stop / SAMPLE_DT_S) + 1) * SAMPLE_DT_S
+        d_b, _ = lag_rollout(v2, np.zeros_like(v2), t_brake, tau, a)
+        traj = np.concatenate([p1 + d_c, p2[:, None] + d_b], axis=1)  # (C, K, 2)
+        # the delay's own path, once
+        start = np.concatenate([pos[None], p1[None]])
+        d_now = float(field.at(start).min())
+        clear = np.minimum(field.at(traj).min(axis=1), d_now)
+        # already closer than the margin (a gust, a late scan): accept what does not get
+        # closer still, so the vehicle can leave
+        need = min(self.radius + cfg.safety_margin_m, max(self.radius + 0.02, d_now - 0.05))
+        ok = clear >= need
+        return clear, ok & self._seen_by_a_scan(traj)
+
+    def _seen_by_a_scan(self, traj: np.ndarray) -> np.ndarray:
+        """Per trajectory: every point lies where one of the remembered scans could see
+        (a beam that met the ground saw nothing beyond it)."""
+        limited = [s for s in self._scans if np.isfinite(s[4]).any()]
+        if len(limited) < len(self._scans):  # a scan that saw all round covers its range
+            return np.ones(len(traj), bool)
+        visible = np.zeros(traj.shape[:2], bool)
+        for _, _, origin, yaw0, seen in limited:
+            rel = traj - origin
+            rng = np.hypot(rel[..., 0], rel[..., 1])
+            b = np.floor((wrap_angle(np.arctan2(rel[..., 1], rel[..., 0]) - yaw0) + math.pi) /
+                         (2 * math.pi) * seen.size).astype(np.int64)
+            visible |= rng <= seen[np.clip(b, 0, seen.size - 1)]
+        return visible.all(axis=1)
+
+    def _free_along(self, field: DistanceField, pos: np.ndarray, courses: np.ndarray
+                    ) -> np.ndarray:
+        """How far a disc of the vehicle's radius + margin travels along each course."""
+        s = np.arange(1, int(LOOK_MAX_M / LOOK_STEP_M) + 1) * LOOK_STEP_M
+        d = np.stack([np.cos(courses), np.sin(courses)], axis=1)
+        pts = pos + d[:, None, :] * s[None, :, None]
+        blocked = field.at(pts) < self.radius + self.cfg.safety_margin_m
+        first = np.where(blocked.any(axis=1), blocked.argmax(axis=1), -1)
+        return np.where(first >= 0, s[np.maximum(first, 0)], np.inf)
+
+    def _fused_cost(self, p: np.ndarray, blind: np.ndarray, rel_rad: np.ndarray
+                    ) -> np.ndarray:
+        """Eq. 3's fused occupancy of the sector a course lies in (relative to the nose);
+        outside the camera's view, or blind there: the largest occupancy."""
+        sector = sector_of_bearing(wrap_angle(rel_rad), self.m, self.hfov)
+        worst = float(p.max()) if p.size else 0.0
+        inside = sector >= 0
+        val = np.where(inside, p[np.maximum(sector, 0)], worst)
+        return np.where(inside & ~blind[np.maximum(sector, 0)], val, worst)
+
+    def _escape(self, now_ns: int, dist_m: float, desired: float, pos: np.ndarray,
+                goal_xy: np.ndarray, field: DistanceField | None) -> tuple[float, bool]:
+        if not self.escape:
+            return desired, False
+        self._progress.append((now_ns, dist_m))
+        while self._progress and now_ns - self._progress[0][0] > STALL_WINDOW_S * 1e9:
+            self._progress.popleft()
+        if self._escape_since is not None:
+            elapsed = (now_ns - self._escape_since) / 1e9
+            if dist_m < self._escape_entry_m - ESCAPE_EXIT_GAIN_M or elapsed > ESCAPE_MAX_S:
+                self._escape_since = None
+                self._progress.clear()
+                return desired, False
+        else:
+            span = (self._progress[-1][0] - self._progress[0][0]) / 1e9
+            stalled = span >= 0.95 * STALL_WINDOW_S and \
+                self._progress[0][1] - min(d for _, d in self._progress) < STALL_PROGRESS_M
+            if not stalled or field is None:
+                return desired, False
+            self._escape_since = now_ns
+            self._escape_entry_m = dist_m
+            self._escape_course = None
+            self._wavefront_ns = -(10**18)
+        if field is not None and now_ns - self._wavefront_ns >= WAVEFRONT_EVERY_S * 1e9:
+            self._wavefront_ns = now_ns
+            course = wavefront_course(field, pos, goal_xy, self.radius + self.cfg.safety_margin_m)
+            if course is not None:
+                self._escape_course = course
+        return (self._escape_course if self._escape_course is not None else desired), True
