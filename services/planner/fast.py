@@ -72,6 +72,7 @@ COMMIT_S = 0.3  # a candidate is flown this long before its stop is checked: 3 d
 #                 to a course it cannot leave
 SAMPLE_DT_S = 0.06  # rollout sampling (0.6 m at 10 m/s, less than the safety margin * 2)
 STOPPED_M_S = 0.1
+MIN_GAP_M = 0.05  # never plan closer than this to a return, margin or not
 GRID_RES_M = 0.2  # distance field cell
 GRID_HALF_M = 24.0  # the field covers +-24 m around the scan's origin
 LOOK_STEP_M = 0.4  # look-ahead ray march step
@@ -79,7 +80,7 @@ LOOK_MAX_M = 22.0
 K_GAP, GAP_SCALE_M = 0.6, 8.0
 K_CLEAR, CLEAR_SCALE_M = 0.35, 0.5
 K_FUSED = 0.3
-K_TURN = 0.1
+K_TURN = 0.25
 STATE_HISTORY_S = 1.5  # poses kept to place a scan where it was taken
 SCAN_MEMORY_S = 1.0  # scans whose returns and sight still count (a static world)
 STALL_WINDOW_S = 4.0  # escape: less than STALL_PROGRESS_M towards the goal in this long
@@ -247,7 +248,8 @@ class FastPlanner:
         self._poses: deque[tuple[int, float, float, float]] = deque()
         self._field: DistanceField | None = None
         self._field_stamp: int | None = None
-        # the last scans: (stamp, returns in the world, origin, yaw, how far each bin saw)
+        # the last scans: (stamp, returns in the world, origin, yaw, how far each bin saw
+        # free space)
         self._scans: deque[tuple[int, np.ndarray, np.ndarray, float, np.ndarray]] = deque()
         self._prev_course: float | None = None
         self._last_cmd = np.zeros(2)
@@ -285,7 +287,9 @@ class FastPlanner:
         origin = np.array([x, y])
         seen = np.asarray(lidar.polar_seen_m, np.float64) if lidar.polar_seen_m is not None \
             else np.full(k, np.inf)
-        self._scans.append((lidar.stamp_ns, pts, origin, yaw, seen))
+        # what this scan saw free: each bin up to its nearest return (behind it is unknown;
+        # the return itself is kept at the margin through the field) or to the ground
+        self._scans.append((lidar.stamp_ns, pts, origin, yaw, np.minimum(seen, r)))
         while lidar.stamp_ns - self._scans[0][0] > SCAN_MEMORY_S * 1e9:
             self._scans.popleft()
         self._field = DistanceField(np.concatenate([s[1] for s in self._scans]), origin)
@@ -336,12 +340,16 @@ class FastPlanner:
             self._last_cmd = np.zeros(2)
             return Choice(course, 0.0, course, 0, escaping, "no admissible way: braking")
 
+        # velocity made good, against the fastest speed allowed now (so that near the goal,
+        # where the arrival speed caps it, heading for the goal still counts as much)
         dev = np.cos(cc - desired)
-        cost = 1.0 - (ss / max(cruise_m_s, 1e-6)) * dev
+        cost = 1.0 - (ss / max(float(speeds.max()), 1e-6)) * dev
         heading_index = np.repeat(np.arange(len(courses)), len(speeds))
         if self.lookahead:
-            cost = cost + K_GAP * np.exp(-np.minimum(free_along, 1e3) / GAP_SCALE_M)[
-                heading_index]
+            # free as far as the goal is as good as open: the goal's own neighbourhood
+            # must not make the course at it look like a short gap
+            gap = np.where(free_along >= dist_m, np.inf, free_along)
+            cost = cost + K_GAP * np.exp(-np.minimum(gap, 1e3) / GAP_SCALE_M)[heading_index]
         if self.clearance:
             cost = cost + K_CLEAR * np.exp(-np.maximum(np.minimum(clear, 1e3) - self.radius,
                                                        0.0) / CLEAR_SCALE_M)
@@ -379,25 +387,31 @@ class FastPlanner:
         start = np.concatenate([pos[None], p1[None]])
         d_now = float(field.at(start).min())
         clear = np.minimum(field.at(traj).min(axis=1), d_now)
-        # already closer than the margin (a gust, a late scan): accept what does not get
-        # closer still, so the vehicle can leave
-        need = min(self.radius + cfg.safety_margin_m, max(self.radius + 0.02, d_now - 0.05))
+        # already closer than the margin (a gust, a late scan): accept only what gets no
+        # closer still, so the vehicle can leave (allowing a little closer each decision
+        # was a ratchet: a vehicle dithering in a pocket crept onto a trunk)
+        need = min(self.radius + cfg.safety_margin_m, max(self.radius + MIN_GAP_M, d_now))
         ok = clear >= need
-        return clear, ok & self._seen_by_a_scan(traj)
+        ok[ok] = self._seen_by_a_scan(traj[ok])
+        return clear, ok
 
     def _seen_by_a_scan(self, traj: np.ndarray) -> np.ndarray:
-        """Per trajectory: every point lies where one of the remembered scans could see
-        (a beam that met the ground saw nothing beyond it)."""
-        limited = [s for s in self._scans if np.isfinite(s[4]).any()]
-        if len(limited) < len(self._scans):  # a scan that saw all round covers its range
-            return np.ones(len(traj), bool)
+        """Per trajectory: every point lies where one of the remembered scans saw free
+        space -- in front of the bin's nearest return, and short of where a tilted beam
+        met the ground. What a trunk hides is not known to be free: in a dense forest a
+        trunk that a nearer one hid appears inside the stopping distance, and a stop
+        planned through the hidden space is no stop at all (seen: forest-dense seed 1007
+        at 10 m/s, pitched 30 deg accelerating, before this check)."""
         visible = np.zeros(traj.shape[:2], bool)
-        for _, _, origin, yaw0, seen in limited:
-            rel = traj - origin
-            rng = np.hypot(rel[..., 0], rel[..., 1])
-            b = np.floor((wrap_angle(np.arctan2(rel[..., 1], rel[..., 0]) - yaw0) + math.pi) /
-                         (2 * math.pi) * seen.size).astype(np.int64)
-            visible |= rng <= seen[np.clip(b, 0, seen.size - 1)]
+        for _, _, origin, yaw0, limit in reversed(self._scans):  # the newest first
+            todo = ~visible
+            if not todo.any():
+                break
+            rel = traj[todo] - origin
+            rng = np.hypot(rel[:, 0], rel[:, 1])
+            b = np.floor((wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - yaw0) + math.pi) /
+                         (2 * math.pi) * limit.size).astype(np.int64)
+            visible[todo] = rng <= limit[np.clip(b, 0, limit.size - 1)]
         return visible.all(axis=1)
 
     def _free_along(self, field: DistanceField, pos: np.ndarray, courses: np.ndarray
