@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import services.planner.baselines as baselines
 from foam_common.config import PlannerConfig, resolve_switch
 from foam_common.messages import (
     Goal,
@@ -209,6 +210,7 @@ class PlannerCore:
         self._escape_side = 0  # +1 left, -1 right, 0 off
         self._escape_since_ns = 0
         self._escape_entry_dist = math.inf
+        self._bendyruler = baselines.BendyRuler()
 
     # ------------------------------------------------------------ mission
 
@@ -225,6 +227,7 @@ class PlannerCore:
         self._escape_side = 0
         self._failsafe_sent = False
         self.fast.reset()
+        self._bendyruler = baselines.BendyRuler()
 
     def clear_goal(self) -> None:
         self.goal = None
@@ -295,12 +298,43 @@ class PlannerCore:
             cmd = self._command(now_ns, source_ns, cap, yaw_cmd, yaw_cmd, altitude)
             return self._output(now_ns, cmd, mode, sensors, "paper minYawCost", source_ns,
                                 p=p, chosen=chosen, desired=med, cap=cap, dist=dist)
+        if cfg.mode in ("px4-cp", "ardupilot-bendyruler"):
+            return self._plan_baseline(now_ns, source_ns, state, p, sensors, lidar, cap,
+                                       altitude, pos, goal_xy, goal_bearing, dist)
         if cfg.mode == "foam" and lidar is not None and lidar.polar_range_m is not None:
             return self._plan_fast(now_ns, source_ns, state, p, blind, sensors, lidar, cap,
                                    cruise, altitude, pos, goal_xy, goal_bearing, dist)
         # the sector planner; also foam's without a lidar scan (camera-only, capped)
         return self._plan_sector(now_ns, source_ns, state, p, blind, sensors, lidar, cap,
                                  cruise, altitude, pos, goal_xy, goal_bearing, dist)
+
+    def _plan_baseline(self, now_ns: int, source_ns: int, state: VehicleState, p: np.ndarray,
+                       sensors: str, lidar: SectorOccupancy | None, cap: float,
+                       altitude: float, pos: np.ndarray, goal_xy: np.ndarray,
+                       goal_bearing: float, dist: float) -> PlanOutput:
+        """The autopilots' avoidance (services/planner/baselines.py), fed the same scan."""
+        yaw = state.yaw_rad
+        if lidar is None or lidar.polar_range_m is None:  # no scan: hold, as they would
+            cmd = self._command(now_ns, source_ns, 0.0, yaw, yaw, altitude)
+            return self._output(now_ns, cmd, "stop", sensors, "no scan", source_ns, p=p,
+                                dist=dist)
+        points = baselines.obstacle_points(lidar.polar_range_m, pos, yaw)
+        vel = np.array(state.velocity_enu_m_s[:2])
+        if self.cfg.mode == "px4-cp":
+            age = max(0.0, (now_ns - lidar.stamp_ns) / 1e9)
+            c = baselines.px4_collision_prevention(points, pos, vel, yaw + goal_bearing, cap,
+                                                   age)
+        else:
+            c = baselines.ardupilot_bendyruler(self._bendyruler, points, pos, vel, goal_xy, cap)
+        rel = wrap_angle(c.course_rad - yaw)
+        mode = "stop" if c.speed_m_s < 0.05 else (
+            "cruise" if abs(wrap_angle(c.course_rad - yaw - goal_bearing)) < math.radians(10)
+            else "avoid")
+        cmd = self._command(now_ns, source_ns, c.speed_m_s, c.course_rad, c.course_rad,
+                            altitude)
+        return self._output(now_ns, cmd, mode, sensors, c.reason, source_ns, p=p,
+                            chosen=int(sector_of_bearing(rel, self.m, self.hfov)),
+                            cap=c.speed_m_s, dist=dist)
 
     def _plan_fast(self, now_ns: int, source_ns: int, state: VehicleState, p: np.ndarray,
                    blind: np.ndarray, sensors: str, lidar: SectorOccupancy, cap: float,

@@ -252,7 +252,7 @@ class FastPlanner:
         # free space)
         self._scans: deque[tuple[int, np.ndarray, np.ndarray, float, np.ndarray]] = deque()
         self._prev_course: float | None = None
-        self._last_cmd = np.zeros(2)
+        self._last_cmd: np.ndarray | None = None  # None: the vehicle keeps its velocity
         self._progress: deque[tuple[int, float]] = deque()
         self._escape_since: int | None = None
         self._escape_entry_m = math.inf
@@ -322,11 +322,10 @@ class FastPlanner:
         cc, ss = cc.ravel(), ss.ravel()
         v_cmd = np.stack([ss * np.cos(cc), ss * np.sin(cc)], axis=1)
 
-        if field is None or field.empty:
-            clear = np.full(len(cc), np.inf)
-            ok = np.ones(len(cc), bool)
-            free_along = np.full(len(courses), np.inf)
-        else:
+        if field is None:  # no scan yet: nothing is known to be free
+            clear, ok = np.zeros(len(cc)), np.zeros(len(cc), bool)
+            free_along = np.zeros(len(courses))
+        else:  # an empty field still has its sight limits (a lidar that sees the ground)
             clear, ok = self._admissible(now_ns, lidar, field, pos, v0, v_cmd)
             free_along = self._free_along(field, pos, courses) if self.lookahead else \
                 np.full(len(courses), np.inf)
@@ -372,8 +371,8 @@ class FastPlanner:
         age_s = max(0.0, (now_ns - lidar.stamp_ns) / 1e9) if lidar is not None else 0.0
         delay = cfg.command_delay_s + min(age_s, 0.5)
         # the delay: the previous command still flies (shared by every candidate)
-        d_delay, v_delay = lag_rollout(v0[None], self._last_cmd[None], np.array([delay]),
-                                       tau, a)
+        last = v0 if self._last_cmd is None else self._last_cmd
+        d_delay, v_delay = lag_rollout(v0[None], last[None], np.array([delay]), tau, a)
         p1, v1 = pos + d_delay[0, 0], v_delay[0, 0]
         c = len(v_cmd)
         t_commit = np.arange(1, math.ceil(COMMIT_S / SAMPLE_DT_S) + 1) * SAMPLE_DT_S

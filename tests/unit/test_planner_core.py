@@ -37,7 +37,9 @@ def state(stamp: int = T0, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> 
 
 
 def planner(*overrides: str) -> PlannerCore:
-    cfg = load_config(overrides=list(overrides), env={})
+    """The sector planner unless a mode is given (the speed-keeping planner, the default
+    foam mode, is tested in test_fast_planner.py with a polar scan)."""
+    cfg = load_config(overrides=["planner.mode=sector", *overrides], env={})
     p = PlannerCore(cfg.planner, M, FOV)
     p.set_goal(Goal(T0, 1, (40.0, 0.0, 2.0), 4.5, 1.0, (0.0, 0.0, 2.0)), state())
     return p

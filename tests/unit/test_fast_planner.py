@@ -1,0 +1,240 @@
+"""The speed-keeping planner (foam) and the autopilot baselines, on hand-made scans."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from foam_common.config import load_config
+from foam_common.messages import Goal, SectorOccupancy, VehicleState
+from services.planner import baselines
+from services.planner.core import PlannerCore
+from services.planner.fast import (
+    COMMIT_S,
+    arrival_speed_m_s,
+    lag_rollout,
+    stop_time_s,
+)
+
+FOV = math.radians(90)
+M = 9
+T0 = 10_000_000_000
+BINS = 360
+INF9 = (math.inf,) * M
+
+
+def polar_scan(trunks: list[tuple[float, float, float]], pos=(0.0, 0.0), yaw: float = 0.0,
+               seen_m: float = math.inf) -> np.ndarray:
+    """The nearest return per degree of trunks (x, y, radius) seen from ``pos``."""
+    b = -math.pi + (np.arange(BINS) + 0.5) * (2 * math.pi / BINS) + yaw
+    d = np.stack([np.cos(b), np.sin(b)], axis=1)
+    r = np.full(BINS, np.inf)
+    for x, y, rad in trunks:
+        c = np.array([x - pos[0], y - pos[1]])
+        along = d @ c
+        perp2 = float(c @ c) - along**2
+        hit = (along > 0) & (perp2 < rad * rad)
+        r = np.where(hit, np.minimum(r, along - np.sqrt(np.maximum(rad * rad - perp2, 0))), r)
+    return r.astype(np.float32)
+
+
+def lidar(trunks, stamp=T0, pos=(0.0, 0.0), yaw=0.0, seen_m=math.inf) -> SectorOccupancy:
+    return SectorOccupancy(stamp, 1, "lidar", FOV, (0.0,) * M, (False,) * M, (0,) * M, INF9,
+                           INF9, polar_range_m=polar_scan(trunks, pos, yaw),
+                           polar_seen_m=np.full(BINS, seen_m, np.float32))
+
+
+def state(stamp=T0, pos=(0.0, 0.0), vel=(0.0, 0.0), yaw=0.0) -> VehicleState:
+    return VehicleState(stamp, 1, (*pos, 2.0), (*vel, 0.0), 0.0, 0.0, yaw, 0.0, True,
+                        "OFFBOARD")
+
+
+def planner(*overrides: str, goal=(40.0, 0.0), speed=10.0) -> PlannerCore:
+    cfg = load_config(overrides=["planner.w_camera=0", "planner.w_lidar=1", *overrides],
+                      env={})
+    p = PlannerCore(cfg.planner, M, FOV)
+    p.set_goal(Goal(T0, 1, (*goal, 2.0), speed, 1.0, (0.0, 0.0, 2.0)), state())
+    return p
+
+
+def fly(p: PlannerCore, trunks, vel=(0.0, 0.0), pos=(0.0, 0.0), seen_m=math.inf):
+    return p.step(T0, state(pos=pos, vel=vel), None, lidar(trunks, pos=pos, seen_m=seen_m))
+
+
+def stop_path(vel, cmd_speed, cmd_course, cfg, delay_s):
+    """Where the vehicle goes after this command: the delay, the commit, then a stop."""
+    a = 9.81 * math.tan(math.radians(cfg.tilt_max_deg))
+    tau = cfg.velocity_tau_s
+    v0 = np.array([vel])
+    cmd = np.array([[cmd_speed * math.cos(cmd_course), cmd_speed * math.sin(cmd_course)]])
+    d1, v1 = lag_rollout(v0, v0, np.array([delay_s]), tau, a)  # the previous command: v0
+    d2, v2 = lag_rollout(v1[:, -1], cmd, np.linspace(0, COMMIT_S, 10)[1:], tau, a)
+    t = np.linspace(0, 6, 200)[1:]
+    d3, _ = lag_rollout(v2[:, -1], np.zeros((1, 2)), t, tau, a)
+    p1 = d1[0, -1]
+    p2 = p1 + d2[0, -1]
+    return np.concatenate([p1 + d2[0], p2 + d3[0]])
+
+
+# ------------------------------------------------------------------ the vehicle model
+
+
+def test_lag_rollout_matches_a_numerical_integration_of_the_saturated_loop():
+    rng = np.random.default_rng(3)
+    tau, a = 0.55, 6.87
+    v0 = rng.uniform(-10, 10, (20, 2))
+    vc = rng.uniform(-10, 10, (20, 2))
+    t = np.array([0.1, 0.5, 1.0, 2.5])
+    disp, vel = lag_rollout(v0, vc, t, tau, a)
+    dt = 1e-4
+    for i in range(20):
+        v, p, k = v0[i].copy(), np.zeros(2), 0
+        for step in range(1, int(t[-1] / dt) + 1):
+            acc = (vc[i] - v) / tau
+            n = np.hypot(*acc)
+            if n > a:
+                acc *= a / n
+            v = v + acc * dt
+            p = p + v * dt
+            if abs(step * dt - t[k]) < dt / 2:
+                assert p == pytest.approx(disp[i, k], abs=2e-3)
+                assert v == pytest.approx(vel[i, k], abs=2e-3)
+                k += 1
+
+
+def test_stop_time_brings_the_speed_down_to_a_crawl():
+    tau, a = 0.55, 6.87
+    for v in (0.5, 3.0, 10.0):
+        t = float(stop_time_s(np.array([v]), tau, a)[0])
+        _, vel = lag_rollout(np.array([[v, 0.0]]), np.zeros((1, 2)), np.array([t]), tau, a)
+        assert float(np.hypot(*vel[0, 0])) == pytest.approx(0.1, abs=1e-6)
+
+
+# ------------------------------------------------------------------ decisions
+
+
+def test_an_open_field_flies_at_the_goal_at_the_cruise_speed():
+    out = fly(planner(), [], vel=(10.0, 0.0))
+    assert out.command.speed_m_s == pytest.approx(10.0)
+    assert out.command.course_rad == pytest.approx(0.0, abs=1e-6)
+    assert out.command.yaw_rad == pytest.approx(out.command.course_rad)
+
+
+def test_a_trunk_on_the_line_far_ahead_is_passed_by_steering_early_at_speed():
+    # GIVEN a trunk on the start-goal line 15 m ahead, flying 10 m/s at it
+    out = fly(planner(), [(15.0, 0.0, 0.3)], vel=(10.0, 0.0))
+    # THEN it turns away now and keeps its speed
+    assert abs(out.command.course_rad) >= math.radians(4)
+    assert out.command.speed_m_s >= 8.0
+
+
+@pytest.mark.parametrize("wall_x", [12.0, 14.0, 18.0, 25.0])
+def test_every_command_leaves_a_stop_clear_of_a_wall_ahead(wall_x):
+    # GIVEN a wall of trunks across the way at wall_x, flying 10 m/s at it (from 10 m/s the
+    # vehicle needs about 10 m to stop: a nearer wall can only be braked for)
+    wall = [(wall_x, y, 0.3) for y in np.arange(-30, 30.1, 0.5)]
+    p = planner()
+    out = fly(p, wall, vel=(10.0, 0.0))
+    cfg = p.cfg
+    path = stop_path((10.0, 0.0), out.command.speed_m_s, out.command.course_rad, cfg,
+                     cfg.command_delay_s)
+    # THEN whatever it chose, braking after it stops short of the wall by the margin
+    keep = cfg.vehicle_radius_m + cfg.safety_margin_m
+    assert path[:, 0].max() <= wall_x - 0.3 - keep + 0.25  # + the field's discretisation
+
+
+def test_nothing_admissible_means_braking_with_the_nose_on_open_space():
+    # GIVEN trunks all round at 0.8 m while moving: every trajectory would come closer
+    ring = [(0.8 * math.cos(b), 0.8 * math.sin(b), 0.1) for b in np.linspace(0, 2 * np.pi, 40)]
+    out = fly(planner(), ring, vel=(2.0, 0.0))
+    assert out.command.speed_m_s == 0.0
+    assert out.decision.mode == "stop"
+
+
+@pytest.mark.parametrize("speed", [2.0, 3.0])
+def test_a_lidar_that_sees_the_ground_at_4_m_allows_only_stops_within_it(speed):
+    # GIVEN a pitched lidar: every beam meets the ground 4 m out, nothing else seen
+    p = planner()
+    out = fly(p, [], vel=(speed, 0.0), seen_m=4.0)
+    path = stop_path((speed, 0.0), out.command.speed_m_s, out.command.course_rad, p.cfg,
+                     p.cfg.command_delay_s)
+    # THEN the chosen command stops inside what the lidar saw
+    assert np.hypot(path[:, 0], path[:, 1]).max() <= 4.0 + 0.05
+
+
+def test_a_lidar_that_sees_the_ground_at_4_m_at_10_m_s_means_braking():
+    out = fly(planner(), [], vel=(10.0, 0.0), seen_m=4.0)
+    assert out.command.speed_m_s == 0.0 and out.decision.mode == "stop"
+
+
+def test_what_a_trunk_hides_is_not_free():
+    # GIVEN a wide trunk 3 m ahead and the goal right behind it
+    p = planner(goal=(8.0, 0.0))
+    out = fly(p, [(3.0, 0.0, 1.0)], vel=(0.0, 0.0))
+    # THEN it does not fly a straight stop into the shadow: it goes round
+    assert abs(out.command.course_rad) > math.radians(15) or out.command.speed_m_s < 1.0
+
+
+def test_the_arrival_speed_lets_it_stop_at_the_goal_unless_it_passes_through_it():
+    goal = np.array([10.0, 0.0])
+    aimed = arrival_speed_m_s(np.zeros(2), np.array([8.0, 0.1]), goal, 3.0, 0.6)
+    off = arrival_speed_m_s(np.zeros(2), np.array([8.0, 3.0]), goal, 3.0, 0.6)
+    assert aimed == math.inf
+    assert off == pytest.approx(math.sqrt(2 * 3.0 * 10.0))
+
+
+def test_a_scan_is_placed_where_it_was_taken():
+    # GIVEN a scan taken 0.1 s ago at x = 0 showing a trunk 5 m ahead, the vehicle now at x = 1
+    p = planner()
+    p.step(T0, state(pos=(0.0, 0.0), vel=(10.0, 0.0)), None, lidar([(5.0, 0.0, 0.2)]))
+    scan = lidar([(5.0, 0.0, 0.2)], stamp=T0)
+    p.step(T0 + 100_000_000, state(stamp=T0 + 100_000_000, pos=(1.0, 0.0), vel=(10.0, 0.0)),
+           None, scan)
+    field = p.fast._field
+    # THEN the field has the trunk at x = 5 (not at 6, where the scan's ranges would put it now)
+    assert float(field.at(np.array([[4.8, 0.0]]))[0]) < 0.3
+    assert float(field.at(np.array([[5.8, 0.0]]))[0]) > 0.3
+
+
+# ------------------------------------------------------------------ baselines
+
+
+def test_px4_jerk_limited_speed_is_the_documented_root():
+    a, j = 3.0, 8.0
+    d = np.array([0.0, 1.0, 5.0])
+    v = baselines.v_jerk_m_s(d, a, j)
+    beta = 4 * a * a / j
+    assert v == pytest.approx(0.5 * (-beta + np.sqrt(beta**2 + 8 * a * d)))
+    assert v[0] == 0.0
+
+
+def test_px4_cp_flies_free_at_the_cruise_speed_and_stops_before_a_wall():
+    free = baselines.px4_collision_prevention(np.empty((0, 2)), np.zeros(2), np.zeros(2), 0.0,
+                                              5.0, 0.0)
+    assert free.speed_m_s == 5.0 and free.course_rad == 0.0
+    wall = np.array([[3.0, y] for y in np.arange(-20, 20.1, 0.3)])
+    near = baselines.px4_collision_prevention(wall, np.zeros(2), np.array([4.0, 0.0]), 0.0,
+                                              5.0, 0.1)
+    d_stop = max(0.0, 3.0 - baselines.CP_DIST_M - 4.0 * (baselines.CP_DELAY_S + 0.1))
+    assert near.speed_m_s <= 1.05 * baselines.MPC_XY_P * d_stop
+    assert near.speed_m_s < 1.0
+
+
+def test_bendyruler_flies_straight_when_open_and_bends_round_a_wall():
+    ruler = baselines.BendyRuler()
+    open_field = baselines.ardupilot_bendyruler(ruler, np.empty((0, 2)), np.zeros(2),
+                                                np.zeros(2), np.array([30.0, 0.0]), 5.0)
+    assert open_field.course_rad == pytest.approx(0.0) and open_field.speed_m_s == 5.0
+    wall = np.array([[8.0, y] for y in np.arange(-6, 6.1, 0.2)])
+    bent = baselines.ardupilot_bendyruler(baselines.BendyRuler(), wall, np.zeros(2),
+                                          np.zeros(2), np.array([30.0, 0.0]), 5.0)
+    assert abs(bent.course_rad) > math.radians(20)
+
+
+def test_slide_removes_the_velocity_into_a_near_obstacle():
+    pts = np.array([[2.5, 0.0]])  # 0.5 m inside AVOID_MARGIN + linear zone
+    v = baselines.slide_velocity(pts, np.zeros(2), np.array([3.0, 1.0]))
+    assert v[0] < 0.6  # towards the obstacle: limited by the sqrt controller
+    assert v[1] == pytest.approx(1.0)  # along it: untouched
