@@ -195,6 +195,8 @@ class SimConfig:
     camera_hz: float = opt(30.0, "camera rate", lo=1.0, hi=240.0)
     lidar_hz: float = opt(10.0, "lidar turn rate", lo=1.0, hi=100.0)
     camera_resolution: str = opt("320x240", "camera WxH")
+    renderer: str = opt("auto", "auto = the faster for the resolution (TinyRenderer up to "
+                        "480x320, EGL above); egl; tiny", choices=("auto", "egl", "tiny"))
     lidar_beams: int = opt(920, "beams per turn", lo=8, hi=16384)
     lidar_range_m: float = opt(40.0, "lidar maximum range", lo=1.0, hi=200.0)
     lidar_noise_m: float = opt(0.01, "Gaussian range noise sigma", lo=0.0, hi=5.0)

@@ -61,7 +61,7 @@ class Trace:
 
 class Episode:
     def __init__(self, world: World, cfg: SimConfig, speed_m_s: float | None = None,
-                 params: VehicleParams | None = None, use_egl: bool = True,
+                 params: VehicleParams | None = None, use_egl: bool | None = None,
                  camera: bool = True, lidar: bool = True, hfov_deg: float = 90.0) -> None:
         """``hfov_deg`` is the camera's field of view: ``camera.hfov_deg``, the setting
         the camera and lidar cores split into sectors."""
@@ -71,6 +71,9 @@ class Episode:
         self.world, self.cfg = world, cfg
         self.params = params or VehicleParams()
         self.speed_m_s = cfg.speed_m_s if speed_m_s is None else speed_m_s
+        w, h = parse_resolution(cfg.camera_resolution, "sim.camera_resolution")
+        if use_egl is None:
+            use_egl = renderer_wants_egl(cfg.renderer, w * h)
         self.scene = Scene(world, textureless=cfg.textureless, use_egl=use_egl)
         self.substeps = cfg.physics_hz // cfg.control_hz
         pb_dt = 1.0 / cfg.physics_hz
@@ -85,7 +88,6 @@ class Episode:
         self.quad.motors_on = not cfg.start_landed
         self.arrived = False
         rng = np.random.default_rng(world.seed)
-        w, h = parse_resolution(cfg.camera_resolution, "sim.camera_resolution")
         self.hfov = math.radians(hfov_deg)
         self.camera = Camera(self.scene, w, h, self.hfov, cfg.pixel_noise, True,
                              np.random.default_rng(rng.integers(2**31)))
@@ -259,6 +261,16 @@ class Episode:
 
     def close(self) -> None:
         self.scene.close()
+
+
+EGL_FROM_PIXELS = 480 * 320  # measured: TinyRenderer is faster below, EGL on llvmpipe above
+
+
+def renderer_wants_egl(renderer: str, pixels: int) -> bool:
+    """``sim.renderer``: auto picks by resolution (docs/performance.md: on llvmpipe,
+    320x240 renders in 23 ms with TinyRenderer and 42 ms through EGL, 640x480 in 85 and
+    59 ms); egl falls back to TinyRenderer when the plugin cannot load."""
+    return renderer == "egl" or (renderer == "auto" and pixels > EGL_FROM_PIXELS)
 
 
 def deviation_from_line(xy: np.ndarray, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
