@@ -9,7 +9,8 @@
   frame, its own history). Ratio = ours/naive. The paper-mode core (the same recipe with
   eq. 1) is timed beside them.
 - lidar: the lidar core per 1440-beam scan.
-- planner: the planner core per decision.
+- planner: the planner core per decision (foam, and beside it the sector planner,
+  px4-cp and paper), fed a forest's polar scans at 10 Hz and decisions at 30 Hz.
 
 Run it on a quiet machine; the figures are medians over many repetitions and the
 camera pair is interleaved frame by frame so that load hits both alike.
@@ -119,29 +120,63 @@ def bench_lidar(n: int) -> dict:
     return {"lidar_ms_median": round(statistics.median(times), 4)}
 
 
-def bench_planner(n: int) -> dict:
-    cfg = load_config(env={})
+def forest_scans(n: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """Polar profiles (nearest return per degree) of a 5 m jittered forest, seen from
+    places along the course: what the lidar core publishes in flight."""
+    gx, gy = np.meshgrid(np.arange(-20, n * SCAN_SPACING_M + 41, 5.0), np.arange(-20, 21, 5.0))
+    trees = np.stack([gx.ravel(), gy.ravel()], 1) + rng.uniform(-2.5, 2.5, (gx.size, 2))
+    radii = rng.uniform(0.15, 0.4, len(trees))
+    bearings = -math.pi + (np.arange(360) + 0.5) * (2 * math.pi / 360)
+    d = np.stack([np.cos(bearings), np.sin(bearings)], 1)
+    out = []
+    for k in range(n):
+        c = trees - np.array([k * SCAN_SPACING_M, 0.0])
+        along = d @ c.T  # (360, trees)
+        perp2 = (c * c).sum(1)[None] - along**2
+        hit = (along > 0) & (perp2 < radii[None] ** 2) & ((c * c).sum(1)[None] > 1.0)
+        r = np.where(hit, along - np.sqrt(np.maximum(radii[None] ** 2 - perp2, 0)), np.inf)
+        out.append(r.min(axis=1).astype(np.float32))
+    return out
+
+
+SCAN_SPACING_M = 1.5  # forest_scans' viewpoints advance this much along x
+
+
+def bench_planner(n: int, mode: str) -> dict:
+    """One decision per state tick, a new scan every third (30 Hz state, 10 Hz lidar),
+    flying 7 m/s through a forest; the median is over every decision."""
+    cfg = load_config(overrides=[f"planner.mode={mode}"], env={})
     core = PlannerCore(cfg.planner, 9, math.radians(90))
     rng = np.random.default_rng(2)
-    t = 10**10
-    state = VehicleState(t, 1, (0.0, 0.0, 2.0), (4.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, True, "X")
-    core.set_goal(Goal(t, 1, (40.0, 0.0, 2.0), 4.5, 1.0, (0.0, 0.0, 2.0)), state)
-    occs = []
-    for _ in range(32):
-        p = rng.random(9)
-        p /= p.sum()
-        occs.append((SectorOccupancy(t, 1, "camera", math.pi / 2, tuple(p), (False,) * 9,
-                                     (10,) * 9, (math.inf,) * 9, (math.inf,) * 9),
-                     SectorOccupancy(t, 1, "lidar", math.pi / 2, tuple(p[::-1]), (False,) * 9,
-                                     (0,) * 9, tuple(rng.uniform(1, 20, 9)),
-                                     tuple(rng.uniform(1, 20, 9)))))
+    t0_ns = 10**10
+    state0 = VehicleState(t0_ns, 1, (0.0, 0.0, 2.0), (7.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0,
+                          True, "X")
+    goal_x = (n // 3 + 40) * SCAN_SPACING_M
+    core.set_goal(Goal(t0_ns, 1, (goal_x, 0.0, 2.0), 7.0, 1.0, (0.0, 0.0, 2.0)), state0)
+    scans = forest_scans(n // 3 + 1, rng)  # a straight flight, never looping back
+    inf9 = (math.inf,) * 9
     times = []
     for i in range(n):
-        cam, lid = occs[i % len(occs)]
-        t0 = time.perf_counter()
+        t = t0_ns + i * 33_333_333
+        scan_ns = t - (i % 3) * 33_333_333
+        p = rng.random(9)
+        p /= p.sum()
+        cam = SectorOccupancy(t, 1, "camera", math.pi / 2, tuple(p), (False,) * 9, (10,) * 9,
+                              inf9, inf9)
+        lid = SectorOccupancy(scan_ns, 1, "lidar", math.pi / 2, tuple(p[::-1]), (False,) * 9,
+                              (0,) * 9, tuple(rng.uniform(1, 20, 9)),
+                              tuple(rng.uniform(1, 20, 9)),
+                              polar_range_m=scans[i // 3],
+                              polar_seen_m=np.full(360, np.inf, np.float32))
+        x = (i // 3) * SCAN_SPACING_M  # where its scan was taken
+        state = VehicleState(t, i, (x, 0.0, 2.0), (7.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, True,
+                             "X")
+        t1 = time.perf_counter()
         core.step(t, state, cam, lid)
-        times.append((time.perf_counter() - t0) * 1e3)
-    return {"planner_ms_median": round(statistics.median(times), 4)}
+        times.append((time.perf_counter() - t1) * 1e3)
+    key = "planner" if mode == "foam" else f"planner_{mode}"
+    return {f"{key}_ms_median": round(statistics.median(times), 4),
+            f"{key}_ms_p90": round(float(np.percentile(times, 90)), 4)}
 
 
 def main() -> None:
@@ -152,7 +187,8 @@ def main() -> None:
     args = p.parse_args()
     cv2.setNumThreads(1)  # one core, as the goals are stated
     out = {**bench_camera(textured_sequence(args.frames)), **bench_lidar(args.reps),
-           **bench_planner(args.reps)}
+           **bench_planner(args.reps, "foam"), **bench_planner(args.reps, "sector"),
+           **bench_planner(args.reps, "px4-cp"), **bench_planner(args.reps, "paper")}
     report(out, args.json, f"{platform.machine()}, {os.cpu_count()} cores, OpenCV "
                            f"{cv2.__version__}, numpy {np.__version__}, cv2 threads 1")
 

@@ -64,13 +64,16 @@ from foam_common.messages import SectorOccupancy, VehicleState
 from foam_common.sectors import sector_of_bearing, wrap_angle
 
 G = 9.81
-COURSE_STEP_RAD = math.radians(5.0)  # candidate courses all round
-SPEED_FRACTIONS = (1.0, 0.8, 0.6, 0.4, 0.25)  # of the cruise speed
+FINE_STEP_RAD = math.radians(5.0)  # candidate courses within FINE_SPAN of the desired one
+FINE_SPAN_RAD = math.radians(60.0)
+COARSE_STEP_RAD = math.radians(10.0)  # and beyond it, all round
+SPEED_FRACTIONS = (1.0, 0.75, 0.5, 0.3)  # of the cruise speed
 CREEP_M_S = 0.6  # and a crawl for tight spots
 COMMIT_S = 0.3  # a candidate is flown this long before its stop is checked: 3 decision
 #                 periods of a 10 Hz lidar, so a late scan never finds the vehicle committed
 #                 to a course it cannot leave
-SAMPLE_DT_S = 0.06  # rollout sampling (0.6 m at 10 m/s, less than the safety margin * 2)
+SAMPLE_DT_S = 0.06  # commit sampling (0.6 m at 10 m/s, less than the safety margin * 2)
+BRAKE_SAMPLES = 20  # along the stop (0.45 m apart from 10 m/s, finer when slower)
 STOPPED_M_S = 0.1
 MIN_GAP_M = 0.05  # never plan closer than this to a return, margin or not
 GRID_RES_M = 0.2  # distance field cell
@@ -132,6 +135,14 @@ def lag_rollout(v0: np.ndarray, v_cmd: np.ndarray, t: np.ndarray, tau_s: float,
     return disp, vel
 
 
+def stop_distance_m(speed_m_s: np.ndarray, tau_s: float, a_max_m_s2: float) -> np.ndarray:
+    """How far the same loop travels from ``speed_m_s`` to a standstill (along a straight
+    line: commanded zero, the velocity shrinks without turning)."""
+    e1 = np.minimum(speed_m_s, a_max_m_s2 * tau_s)
+    t1 = (speed_m_s - e1) / a_max_m_s2
+    return speed_m_s * t1 - 0.5 * a_max_m_s2 * t1 * t1 + e1 * tau_s
+
+
 def stop_time_s(speed_m_s: np.ndarray, tau_s: float, a_max_m_s2: float) -> np.ndarray:
     """Time the same loop takes from ``speed_m_s`` down to STOPPED_M_S."""
     e1 = np.minimum(speed_m_s, a_max_m_s2 * tau_s)
@@ -177,12 +188,11 @@ class DistanceField:
                 GRID_RES_M - GRID_RES_M * 0.71
 
     def at(self, xy: np.ndarray) -> np.ndarray:
-        """Distance at world points (..., 2); beyond the grid: +inf (nothing known there
-        is an obstacle; the look-ahead stops at the grid's edge anyway)."""
-        ij = np.floor((xy - self.origin) / GRID_RES_M).astype(np.int64)
-        inside = ((ij >= 0) & (ij < self.n)).all(axis=-1)
-        ij = np.clip(ij, 0, self.n - 1)
-        return np.where(inside, self.dist[ij[..., 1], ij[..., 0]], np.inf)
+        """Distance at world points (..., 2); beyond the grid, the distance at its edge
+        (a stop is never that long: the grid reaches 24 m)."""
+        ij = ((xy - self.origin) * (1.0 / GRID_RES_M)).astype(np.int64)
+        np.clip(ij, 0, self.n - 1, out=ij)
+        return self.dist[ij[..., 1], ij[..., 0]]
 
 
 def wavefront_course(field: DistanceField, pos: np.ndarray, goal: np.ndarray,
@@ -241,7 +251,9 @@ class FastPlanner:
         self.a_max = G * math.tan(math.radians(cfg.tilt_max_deg))
         self.tau = max(cfg.velocity_tau_s, 0.05)
         self.radius = cfg.vehicle_radius_m
-        self.courses = np.arange(-math.pi, math.pi, COURSE_STEP_RAD)
+        fine = np.arange(-FINE_SPAN_RAD, FINE_SPAN_RAD + 1e-9, FINE_STEP_RAD)
+        coarse = np.arange(FINE_SPAN_RAD + COARSE_STEP_RAD, math.pi + 1e-9, COARSE_STEP_RAD)
+        self.course_offsets = np.concatenate([fine, coarse, -coarse])  # from the desired
         self.reset()
 
     def reset(self) -> None:
@@ -311,7 +323,7 @@ class FastPlanner:
         cap_m_s = min(cap_m_s, arrival_speed_m_s(pos, v0, goal_xy, GOAL_DECEL_SHARE * self.a_max,
                                                  GOAL_PASS_M))
 
-        courses = np.append(self.courses, desired)
+        courses = desired + self.course_offsets
         if self.speed_scaling:
             speeds = sorted({min(cap_m_s, f * cruise_m_s) for f in SPEED_FRACTIONS} |
                             {min(cap_m_s, CREEP_M_S)}, reverse=True)
@@ -378,10 +390,14 @@ class FastPlanner:
         t_commit = np.arange(1, math.ceil(COMMIT_S / SAMPLE_DT_S) + 1) * SAMPLE_DT_S
         d_c, v_c = lag_rollout(np.repeat(v1[None], c, 0), v_cmd, t_commit, tau, a)
         p2, v2 = p1 + d_c[:, -1], v_c[:, -1]
-        t_stop = float(stop_time_s(np.hypot(v2[:, 0], v2[:, 1]), tau, a).max())
-        t_brake = np.arange(1, math.ceil(t_stop / SAMPLE_DT_S) + 1) * SAMPLE_DT_S
-        d_b, _ = lag_rollout(v2, np.zeros_like(v2), t_brake, tau, a)
-        traj = np.concatenate([p1 + d_c, p2[:, None] + d_b], axis=1)  # (C, K, 2)
+        # the stop: towards zero the velocity keeps its direction, so the path is the
+        # straight segment of the stopping distance, sampled evenly
+        speed2 = np.hypot(v2[:, 0], v2[:, 1])
+        unit = np.divide(v2, speed2[:, None], out=np.zeros_like(v2), where=speed2[:, None] > 0)
+        frac = np.arange(1, BRAKE_SAMPLES + 1) / BRAKE_SAMPLES
+        brake = stop_distance_m(speed2, tau, a)[:, None, None] * frac[None, :, None] * \
+            unit[:, None, :]
+        traj = np.concatenate([p1 + d_c, p2[:, None] + brake], axis=1)  # (C, K, 2)
         # the delay's own path, once
         start = np.concatenate([pos[None], p1[None]])
         d_now = float(field.at(start).min())
