@@ -162,6 +162,9 @@ class PlannerConfig:
     command_delay_s: float = opt(0.15, "foam: from a decision to the autopilot acting on it "
                                  "(transport, setpoint period, attitude response), added to "
                                  "the scan's age", lo=0.0, hi=2.0)
+    arrive_stopped: bool = opt(False, "foam: brake to arrive at the goal stopped (a mission "
+                               "that lands or hovers there); false = fly through it at speed "
+                               "(how time to goal is measured)")
     lookahead: bool | None = opt(None, "foam: prefer courses that stay free far ahead, to the "
                                  "lidar's range (auto: on)")
     speed_scaling: bool | None = opt(None, "slow down to stop within free space (auto: foam)")

@@ -153,9 +153,10 @@ def stop_time_s(speed_m_s: np.ndarray, tau_s: float, a_max_m_s2: float) -> np.nd
 def arrival_speed_m_s(pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, decel_m_s2: float,
                       pass_m: float) -> float:
     """The speed allowed on the way in: unlimited while the current velocity already
-    passes within ``pass_m`` of the goal; otherwise one from which the vehicle can stop
-    at the goal, so it turns onto the goal instead of circling it (a vehicle at 10 m/s
-    turns on a 15 m circle)."""
+    passes within ``pass_m`` of the goal (0: never, the vehicle arrives stopped, as a
+    mission that lands there needs); otherwise one from which the vehicle can stop at the
+    goal, so it turns onto the goal instead of circling it (a vehicle at 10 m/s turns on a
+    15 m circle)."""
     to_goal = goal - pos
     dist = float(np.hypot(*to_goal))
     speed = float(np.hypot(*vel))
@@ -320,8 +321,9 @@ class FastPlanner:
         v0 = np.array(state.velocity_enu_m_s[:2])
         yaw = state.yaw_rad
         desired, escaping = self._escape(now_ns, dist_m, desired_rad, pos, goal_xy, field)
-        cap_m_s = min(cap_m_s, arrival_speed_m_s(pos, v0, goal_xy, GOAL_DECEL_SHARE * self.a_max,
-                                                 GOAL_PASS_M))
+        cap_m_s = min(cap_m_s, arrival_speed_m_s(
+            pos, v0, goal_xy, GOAL_DECEL_SHARE * self.a_max,
+            0.0 if self.cfg.arrive_stopped else GOAL_PASS_M))
 
         courses = desired + self.course_offsets
         if self.speed_scaling:

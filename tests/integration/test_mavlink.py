@@ -17,8 +17,10 @@ from tests.conftest import free_port
 from tests.integration.procs import Procs, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
-# the link, not the planner, is under test here: a modest speed (see the closing notes)
-LIDAR_ONLY = ["planner.w_camera=0", "planner.w_lidar=1", "sim.t_max_s=60", "sim.speed_m_s=3"]
+# the link is under test here, at the mission's speed, lidar-only (the real-time sim renders
+# no camera then, so a loaded machine keeps up)
+LIDAR_ONLY = ["planner.w_camera=0", "planner.w_lidar=1", "sim.t_max_s=60",
+              "sim.speed_m_s=4.5", "planner.arrive_stopped=true"]
 
 
 def udp_pair() -> tuple[str, str]:
@@ -54,6 +56,9 @@ def test_the_bridge_flies_the_pole_world_through_the_sim_autopilot(router_endpoi
         assert "taking off to 2.0 m" in sim_log  # GUIDED needs NAV_TAKEOFF; PX4 climbs
     heights = [row[3] for row in record["trajectory"]]  # t, x, y, z, ...
     assert heights[0] < 0.5 and max(heights) > 1.5 and heights[-1] < 0.5
+    # past the pole at speed, with room to spare
+    assert result["min_clearance_m"] >= 0.3
+    assert max(row[4] for row in record["trajectory"]) > 3.5
 
 
 def test_planner_lost_then_bridge_lost(router_endpoint, tmp_path):
