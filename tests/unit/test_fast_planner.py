@@ -238,3 +238,27 @@ def test_slide_removes_the_velocity_into_a_near_obstacle():
     v = baselines.slide_velocity(pts, np.zeros(2), np.array([3.0, 1.0]))
     assert v[0] < 0.6  # towards the obstacle: limited by the sqrt controller
     assert v[1] == pytest.approx(1.0)  # along it: untouched
+
+
+# ------------------------------------------------------------------ watchdogs in foam mode
+
+
+def test_foam_with_a_stale_scan_falls_back_to_the_camera_at_its_cap():
+    p = planner("planner.w_camera=0.5", "planner.w_lidar=0.5")
+    cam = SectorOccupancy(T0, 1, "camera", FOV, (1 / 9,) * 9, (False,) * 9, (5,) * 9, INF9,
+                          INF9)
+    old = lidar([], stamp=T0 - 2_000_000_000)
+    out = p.step(T0, state(vel=(5.0, 0.0)), cam, old)
+    assert out.decision.sensors == "camera-only"
+    assert out.command.speed_m_s <= p.cfg.camera_only_speed_m_s
+
+
+def test_foam_with_a_stale_state_or_no_sensors_commands_one_stop_then_silence():
+    p = planner()
+    out = p.step(T0 + 2_000_000_000, state(), None, lidar([], stamp=T0 + 2_000_000_000))
+    assert out.decision.mode == "failsafe" and out.command.hold
+    again = p.step(T0 + 2_100_000_000, state(), None, lidar([], stamp=T0 + 2_100_000_000))
+    assert again.command is None
+    fresh = planner()
+    out = fresh.step(T0, state(), None, None)
+    assert out.decision.mode == "failsafe"
