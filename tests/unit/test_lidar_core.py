@@ -180,3 +180,47 @@ def test_the_real_pythonrobotics_scan(shared_data):
     occ = c.process(LidarScan(1, 1, -math.pi, inc, 40.0, grid))
     _check_real(occ, grid, -math.pi + inc * np.arange(n), c.cfg)
     assert sum(occ.occupancy) > 0.99  # a room around the sensor: every sector sees a wall
+
+
+def test_the_whole_scan_is_published_per_degree_all_round_and_uncapped():
+    # GIVEN a return 25 m away behind-left (150 deg) and one at 4 m ahead
+    r = empty_ranges()
+    r[beam(150.0)] = 25.0
+    r[beam(0.0)] = 4.0
+    occ = core().process(scan(r))
+    from services.lidar.core import polar_bearings_rad, polar_bin
+    polar = occ.polar_range_m
+    assert polar.size == 360 and np.isfinite(polar).sum() == 2
+    k = int(polar_bin(np.radians(150.0)))
+    assert polar[k] == pytest.approx(25.0)  # beyond d_max: the planner may look that far
+    assert abs(math.degrees(polar_bearings_rad()[k]) - 150.0) <= 0.5
+    assert not np.isfinite(occ.polar_seen_m).any()  # nothing met the ground
+
+
+def test_ground_hits_limit_the_sight_but_are_no_obstacles():
+    # GIVEN the vehicle pitched 30 deg nose-down at 2 m: the beams ahead meet the ground
+    s = scan(np.full(N, 3.9, np.float32))  # 2 m / sin(30 deg) ~ 4 m: the ground all ahead
+    occ = core().process(s, pitch_rad=math.radians(30), height_m=2.0)
+    from services.lidar.core import polar_bin
+    ahead = int(polar_bin(0.0))
+    assert not np.isfinite(occ.polar_range_m[ahead])
+    assert occ.polar_seen_m[ahead] == pytest.approx(3.9 * math.cos(math.radians(30)), rel=1e-3)
+
+
+def test_the_attitude_is_run_ahead_to_the_scans_stamp():
+    from foam_common.messages import VehicleState
+    from services.lidar.core import attitude_at
+
+    def st(stamp_ms, pitch_deg):
+        return VehicleState(stamp_ms * 1_000_000, 1, (0.0, 0.0, 2.0), (0.0, 0.0, 0.0), 0.0,
+                            math.radians(pitch_deg), 0.0, 0.0, True, "X")
+
+    # pitching down at 150 deg/s: the newest state is 33 ms older than the scan
+    _, pitch, _ = attitude_at((st(0, 10.0), st(33, 15.0)), 66_000_000)
+    assert math.degrees(pitch) == pytest.approx(20.0, abs=0.01)
+    # a stale state is not run far ahead: at most 0.1 s
+    _, pitch, _ = attitude_at((st(0, 10.0), st(33, 15.0)), 1_000_000_000)
+    assert math.degrees(pitch) == pytest.approx(15.0 + 5.0 / 0.033 * 0.1, abs=0.01)
+    # one state: taken as it is
+    _, pitch, _ = attitude_at((st(33, 15.0),), 66_000_000)
+    assert math.degrees(pitch) == pytest.approx(15.0)
