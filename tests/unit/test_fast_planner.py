@@ -262,3 +262,18 @@ def test_foam_with_a_stale_state_or_no_sensors_commands_one_stop_then_silence():
     fresh = planner()
     out = fresh.step(T0, state(), None, None)
     assert out.decision.mode == "failsafe"
+
+
+def test_the_wavefront_leads_out_of_a_u_open_away_from_the_goal():
+    from services.planner.fast import DistanceField, wavefront_course
+    # GIVEN a U of returns around the vehicle, closed towards the goal (+x), open at -x
+    back = [(3.0, y) for y in np.arange(-4, 4.01, 0.2)]
+    arms = [(x, s * 4.0) for x in np.arange(-3, 3.01, 0.2) for s in (1, -1)]
+    field = DistanceField(np.array(back + arms), np.zeros(2))
+    course = wavefront_course(field, np.zeros(2), np.array([20.0, 0.0]), 0.55)
+    # THEN the way to the goal starts away from it, out of the opening
+    assert course is not None and abs(wrap(course)) > math.radians(90)
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
