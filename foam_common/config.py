@@ -11,7 +11,7 @@ Precedence: defaults < TOML file < ``FOAM_*`` environment < command line.
 
 A bad value fails at start with a :class:`ConfigError` naming the field, the value and
 what is allowed. Extension switches typed ``bool | None`` read ``auto`` (None) as
-"on in foam mode, off in paper mode"; :func:`resolve_switch` applies that rule.
+"off in paper mode, on otherwise"; :func:`resolve_switch` applies that rule.
 """
 
 from __future__ import annotations

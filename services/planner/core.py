@@ -13,7 +13,10 @@ Paper mode (``planner.mode = "paper"``), as read in docs/algorithm.md:
   view and the sectors as free as the median allow (:func:`paper_goal_turn_rad`);
 - constant speed and altitude; the velocity points along the commanded yaw.
 
-Foam mode adds, each a switch (``auto`` = on in foam mode):
+Foam mode (``planner.mode = "foam"``) is the speed-keeping planner of
+``services/planner/fast.py``; ``px4-cp`` and ``ardupilot-bendyruler`` are the autopilots'
+avoidance of ``services/planner/baselines.py``. Sector mode (``"sector"``, the earlier foam
+planner) adds to the paper, each a switch (``auto`` = on in every mode but paper):
 
 - ``goal_directed``: the desired sector holds a carrot on the start-goal line (not
   simply the median), so the vehicle returns to the line after each avoidance;
@@ -77,6 +80,7 @@ FACE_GOAL_SPEED_M_S = 1.5  # the goal beyond the field of view: turn to it at th
 CREEP_AFTER_S = 2.0  # everything blocked this long: creep out ...
 CREEP_SPEED_M_S = 0.5  # ... at this speed ...
 CREEP_MIN_FREE_M = 0.6  # ... along the longest corridor if it is at least this long
+CRUISE_WITHIN_RAD = math.radians(10.0)  # a course this close to the desired one is "cruise"
 CLIMB_FIRST_FRACTION = 0.5  # below this share of the mission altitude: climb, do not travel
 
 
@@ -120,6 +124,14 @@ def paper_goal_turn_rad(p: np.ndarray, goal_bearing_rad: float, tie_tolerance: f
         k += step
     allowed = max(abs(float(centre_bearings_rad(m, hfov_rad)[k])), w / 2)
     return float(np.clip(target, -allowed, allowed))
+
+
+def motion_mode(speed_m_s: float, course_rad: float, desired_rad: float) -> str:
+    """The decision's mode for planners that choose a course: stopped, on the desired
+    course (within 10 deg), or avoiding."""
+    if speed_m_s < 0.05:
+        return "stop"
+    return "cruise" if abs(wrap_angle(course_rad - desired_rad)) < CRUISE_WITHIN_RAD else "avoid"
 
 
 def stopping_speed_m_s(free_m: np.ndarray, decel_m_s2: float, reaction_s: float,
@@ -327,9 +339,7 @@ class PlannerCore:
         else:
             c = baselines.ardupilot_bendyruler(self._bendyruler, points, pos, vel, goal_xy, cap)
         rel = wrap_angle(c.course_rad - yaw)
-        mode = "stop" if c.speed_m_s < 0.05 else (
-            "cruise" if abs(wrap_angle(c.course_rad - yaw - goal_bearing)) < math.radians(10)
-            else "avoid")
+        mode = motion_mode(c.speed_m_s, c.course_rad, yaw + goal_bearing)
         cmd = self._command(now_ns, source_ns, c.speed_m_s, c.course_rad, c.course_rad,
                             altitude)
         return self._output(now_ns, cmd, mode, sensors, c.reason, source_ns, p=p,
@@ -353,12 +363,8 @@ class PlannerCore:
         half = self.hfov / 2
         desired_sector = int(sector_of_bearing(
             np.clip(wrap_angle(desired - yaw), -half, half), self.m, self.hfov))
-        if c.speed_m_s <= 0:
-            mode = "stop"
-        elif abs(wrap_angle(c.course_rad - desired)) < math.radians(10) and not c.escaping:
-            mode = "cruise"
-        else:
-            mode = "avoid"
+        mode = "avoid" if c.escaping and c.speed_m_s > 0 else \
+            motion_mode(c.speed_m_s, c.course_rad, desired)
         cmd = self._command(now_ns, source_ns, c.speed_m_s, c.course_rad, c.yaw_rad, altitude)
         return self._output(now_ns, cmd, mode, sensors, c.reason, source_ns, p=p,
                             blocked=blind, chosen=chosen, desired=desired_sector,
