@@ -75,6 +75,18 @@ def sector_of_column(u_px: np.ndarray, width_px: int, m: int, hfov_rad: float) -
     return sector_of_bearing(b, m, hfov_rad)
 
 
+def polar_bin(bearing_rad: np.ndarray, bins: int) -> np.ndarray:
+    """The bin of each bearing in a polar profile of ``bins`` all round (bin 0 starts at
+    -pi): the lidar's ``polar_range_m`` and whoever reads it."""
+    k = np.floor((wrap_angle(np.asarray(bearing_rad)) + math.pi) / (2 * math.pi) * bins)
+    return np.clip(k.astype(np.int64), 0, bins - 1)
+
+
+def polar_bearings_rad(bins: int) -> np.ndarray:
+    """Centre bearing of each bin of a polar profile."""
+    return -math.pi + (np.arange(bins) + 0.5) * (2 * math.pi / bins)
+
+
 def wrap_angle(a: float) -> float:
     """An angle in [-pi, pi)."""
     return (a + np.pi) % (2 * np.pi) - np.pi

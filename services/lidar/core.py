@@ -38,7 +38,7 @@ import numpy as np
 
 from foam_common.config import LidarConfig, resolve_switch
 from foam_common.messages import LidarScan, SectorOccupancy, VehicleState
-from foam_common.sectors import sector_of_bearing, wrap_angle
+from foam_common.sectors import polar_bin, sector_of_bearing, wrap_angle
 
 FREE_RANGE_M = 30.0  # beyond this a corridor counts as free (+inf): 3x d_max
 EXTRAPOLATE_MAX_S = 0.1  # the attitude is run ahead to the scan's stamp at most this far
@@ -69,7 +69,7 @@ class LidarCore:
             ang = wrap_angle(ang)  # type: ignore[arg-type]
             self._cos, self._sin = np.cos(ang), np.sin(ang)
             self._sector = sector_of_bearing(ang, self.m, self.hfov)
-            self._polar_bin = polar_bin(ang)
+            self._polar_bin = polar_bin(ang, POLAR_BINS)
             self._geometry_key = key
         return self._cos, self._sin, self._sector
 
@@ -156,17 +156,6 @@ class LidarCore:
         per_ray = np.where(hits, contact, np.inf).min(axis=1)
         per_sector = np.minimum(np.minimum(per_ray[0:-1:2], per_ray[1::2]), per_ray[2::2])
         return np.maximum(per_sector, 0.0)
-
-
-def polar_bin(bearing_rad: np.ndarray, bins: int = POLAR_BINS) -> np.ndarray:
-    """The polar profile's bin of each FLU bearing (bin 0 starts at -pi)."""
-    k = np.floor((wrap_angle(np.asarray(bearing_rad)) + math.pi) / (2 * math.pi) * bins)
-    return np.clip(k.astype(np.int64), 0, bins - 1)
-
-
-def polar_bearings_rad(bins: int = POLAR_BINS) -> np.ndarray:
-    """Centre bearing of each bin of the polar profile."""
-    return -math.pi + (np.arange(bins) + 0.5) * (2 * math.pi / bins)
 
 
 def attitude_at(states: Sequence[VehicleState], stamp_ns: int) -> tuple[float, float, float]:

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from foam_common.sectors import wrap_angle
+from foam_common.sectors import polar_bearings_rad, wrap_angle
 
 BIN_RAD = math.radians(10.0)  # both autopilots' obstacle maps, at 10 deg
 
@@ -74,7 +74,7 @@ def obstacle_points(polar_range_m: np.ndarray, pos: np.ndarray, yaw_rad: float,
     """The polar profile's returns as world points (N, 2)."""
     r = np.asarray(polar_range_m, np.float64)
     k = r.size
-    bearing = -math.pi + (np.arange(k) + 0.5) * (2 * math.pi / k) + yaw_rad
+    bearing = polar_bearings_rad(k) + yaw_rad
     hit = np.isfinite(r) & (r <= max_range_m)
     return np.stack([pos[0] + r[hit] * np.cos(bearing[hit]),
                      pos[1] + r[hit] * np.sin(bearing[hit])], axis=1)

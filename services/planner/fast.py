@@ -61,7 +61,7 @@ import numpy as np
 
 from foam_common.config import PlannerConfig
 from foam_common.messages import SectorOccupancy, VehicleState
-from foam_common.sectors import sector_of_bearing, wrap_angle
+from foam_common.sectors import polar_bearings_rad, polar_bin, sector_of_bearing, wrap_angle
 
 G = 9.81
 FINE_STEP_RAD = math.radians(5.0)  # candidate courses within FINE_SPAN of the desired one
@@ -74,7 +74,6 @@ COMMIT_S = 0.3  # a candidate is flown this long before its stop is checked: 3 d
 #                 to a course it cannot leave
 SAMPLE_DT_S = 0.06  # commit sampling (0.6 m at 10 m/s, less than the safety margin * 2)
 BRAKE_SAMPLES = 20  # along the stop (0.45 m apart from 10 m/s, finer when slower)
-STOPPED_M_S = 0.1
 MIN_GAP_M = 0.05  # never plan closer than this to a return, margin or not
 GRID_RES_M = 0.2  # distance field cell
 GRID_HALF_M = 24.0  # the field covers +-24 m around the scan's origin
@@ -141,13 +140,6 @@ def stop_distance_m(speed_m_s: np.ndarray, tau_s: float, a_max_m_s2: float) -> n
     e1 = np.minimum(speed_m_s, a_max_m_s2 * tau_s)
     t1 = (speed_m_s - e1) / a_max_m_s2
     return speed_m_s * t1 - 0.5 * a_max_m_s2 * t1 * t1 + e1 * tau_s
-
-
-def stop_time_s(speed_m_s: np.ndarray, tau_s: float, a_max_m_s2: float) -> np.ndarray:
-    """Time the same loop takes from ``speed_m_s`` down to STOPPED_M_S."""
-    e1 = np.minimum(speed_m_s, a_max_m_s2 * tau_s)
-    t1 = (speed_m_s - e1) / a_max_m_s2
-    return t1 + tau_s * np.log(np.maximum(e1, STOPPED_M_S) / STOPPED_M_S)
 
 
 def arrival_speed_m_s(pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, decel_m_s2: float,
@@ -293,7 +285,7 @@ class FastPlanner:
         x, y, yaw = self._pose_at(lidar.stamp_ns)
         r = np.asarray(lidar.polar_range_m, np.float64)
         k = r.size
-        bearing = -math.pi + (np.arange(k) + 0.5) * (2 * math.pi / k) + yaw
+        bearing = polar_bearings_rad(k) + yaw
         hit = np.isfinite(r) & (r < GRID_HALF_M * 1.5)
         pts = np.stack([x + r[hit] * np.cos(bearing[hit]), y + r[hit] * np.sin(bearing[hit])],
                        axis=1)
@@ -426,9 +418,8 @@ class FastPlanner:
                 break
             rel = traj[todo] - origin
             rng = np.hypot(rel[:, 0], rel[:, 1])
-            b = np.floor((wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - yaw0) + math.pi) /
-                         (2 * math.pi) * limit.size).astype(np.int64)
-            visible[todo] = rng <= limit[np.clip(b, 0, limit.size - 1)]
+            b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - yaw0, limit.size)
+            visible[todo] = rng <= limit[b]
         return visible.all(axis=1)
 
     def _free_along(self, field: DistanceField, pos: np.ndarray, courses: np.ndarray

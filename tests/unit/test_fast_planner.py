@@ -15,7 +15,7 @@ from services.planner.fast import (
     COMMIT_S,
     arrival_speed_m_s,
     lag_rollout,
-    stop_time_s,
+    stop_distance_m,
 )
 
 FOV = math.radians(90)
@@ -104,12 +104,13 @@ def test_lag_rollout_matches_a_numerical_integration_of_the_saturated_loop():
                 k += 1
 
 
-def test_stop_time_brings_the_speed_down_to_a_crawl():
+def test_the_stopping_distance_is_where_the_rollout_comes_to_rest():
     tau, a = 0.55, 6.87
     for v in (0.5, 3.0, 10.0):
-        t = float(stop_time_s(np.array([v]), tau, a)[0])
-        _, vel = lag_rollout(np.array([[v, 0.0]]), np.zeros((1, 2)), np.array([t]), tau, a)
-        assert float(np.hypot(*vel[0, 0])) == pytest.approx(0.1, abs=1e-6)
+        d = float(stop_distance_m(np.array([v]), tau, a)[0])
+        disp, _ = lag_rollout(np.array([[v, 0.0]]), np.zeros((1, 2)), np.array([20.0]), tau, a)
+        assert float(disp[0, 0, 0]) == pytest.approx(d, rel=1e-6)
+        assert abs(float(disp[0, 0, 1])) < 1e-12  # straight on: braking does not turn
 
 
 # ------------------------------------------------------------------ decisions

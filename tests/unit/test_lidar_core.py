@@ -188,12 +188,12 @@ def test_the_whole_scan_is_published_per_degree_all_round_and_uncapped():
     r[beam(150.0)] = 25.0
     r[beam(0.0)] = 4.0
     occ = core().process(scan(r))
-    from services.lidar.core import polar_bearings_rad, polar_bin
+    from foam_common.sectors import polar_bearings_rad, polar_bin
     polar = occ.polar_range_m
     assert polar.size == 360 and np.isfinite(polar).sum() == 2
-    k = int(polar_bin(np.radians(150.0)))
+    k = int(polar_bin(np.radians(150.0), 360))
     assert polar[k] == pytest.approx(25.0)  # beyond d_max: the planner may look that far
-    assert abs(math.degrees(polar_bearings_rad()[k]) - 150.0) <= 0.5
+    assert abs(math.degrees(polar_bearings_rad(360)[k]) - 150.0) <= 0.5
     assert not np.isfinite(occ.polar_seen_m).any()  # nothing met the ground
 
 
@@ -201,8 +201,8 @@ def test_ground_hits_limit_the_sight_but_are_no_obstacles():
     # GIVEN the vehicle pitched 30 deg nose-down at 2 m: the beams ahead meet the ground
     s = scan(np.full(N, 3.9, np.float32))  # 2 m / sin(30 deg) ~ 4 m: the ground all ahead
     occ = core().process(s, pitch_rad=math.radians(30), height_m=2.0)
-    from services.lidar.core import polar_bin
-    ahead = int(polar_bin(0.0))
+    from foam_common.sectors import polar_bin
+    ahead = int(polar_bin(0.0, 360))
     assert not np.isfinite(occ.polar_range_m[ahead])
     assert occ.polar_seen_m[ahead] == pytest.approx(3.9 * math.cos(math.radians(30)), rel=1e-3)
 
