@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 import os
 import sys
 import types
@@ -92,6 +93,21 @@ class CameraConfig:
                                 lo=0.0, hi=90.0)
     band_above_deg: float = opt(40.0, "keep features up to this far above the horizon",
                                 lo=0.0, hi=90.0)
+    metric_depth: bool | None = opt(None, "depth of each feature from its parallax over the "
+                                    "vehicle's own motion (auto: foam)")
+    depth_frames: int = opt(8, "frames a feature's parallax is measured over", lo=2, hi=30)
+    feature_noise_px: float = opt(0.5, "1-sigma error of a tracked feature's position, for "
+                                  "the depth's confidence", lo=0.01, hi=20.0)
+    depth_max_rel_error: float = opt(0.15, "a depth less certain than this (1 sigma, relative) "
+                                     "is only a lower bound", lo=0.01, hi=1.0)
+    depth_confirmations: int = opt(2, "a feature is an obstacle once this many successive "
+                                   "depth estimates agreed with the one before", lo=0, hi=30)
+    consistency_px: float = opt(1.5, "a triangulated feature must reproject this close in the "
+                                "middle frame", lo=0.1, hi=20.0)
+    obstacle_band_m: float = opt(0.6, "a feature within this of the camera's height is an "
+                                 "obstacle", lo=0.05, hi=10.0)
+    seen_above_deg: float = opt(15.0, "rays up to this far above the horizon say how far the "
+                                "view is free", lo=0.0, hi=90.0)
     source: str = opt("zenoh", "zenoh | /dev/videoN | device index | gst:PIPELINE ! appsink | "
                       "video file | image glob")
     resolution: str = opt("640x480", "capture resolution WxH for a device")
@@ -215,6 +231,8 @@ class SimConfig:
                          "a MAVLink autopilot for foam-mavlink",
                          choices=("none", "px4", "ardupilot"))
     mavlink: str = opt("udpout:127.0.0.1:14550", "the sim autopilot's MAVLink endpoint")
+    faults: str = opt("", "sensor faults in flight, comma-separated KIND@Ts with KIND one of "
+                      "lidar-loss, camera-loss, camera-freeze (e.g. lidar-loss@3s)")
     start_landed: bool = opt(False, "with an autopilot: start disarmed on the ground; the "
                              "episode succeeds once landed and disarmed at the goal")
 
@@ -395,7 +413,27 @@ def _build_section(name: str, cls: type, values: Mapping[str, Any]) -> Any:
     return cls(**kwargs)
 
 
+SENSOR_FAULTS = ("lidar-loss", "camera-loss", "camera-freeze")
+
+
+def parse_faults(text: str, where: str = "sim.faults") -> list[tuple[str, float]]:
+    """``"lidar-loss@3s,camera-freeze@5"`` -> [("lidar-loss", 3.0), ("camera-freeze", 5.0)]."""
+    faults = []
+    for item in filter(None, (x.strip() for x in text.split(","))):
+        kind, _, at = item.partition("@")
+        try:
+            t_s = float(at.removesuffix("s"))
+        except ValueError:
+            t_s = math.nan
+        if kind not in SENSOR_FAULTS or not math.isfinite(t_s) or t_s < 0:
+            raise ConfigError(f"{where} = {text!r}: {item!r} is not KIND@Ts with KIND one of "
+                              f"{', '.join(SENSOR_FAULTS)} and T >= 0 seconds")
+        faults.append((kind, t_s))
+    return faults
+
+
 def _cross_checks(cfg: FoamConfig) -> None:
+    parse_faults(cfg.sim.faults)
     if cfg.camera.sectors != cfg.lidar.sectors:
         raise ConfigError(f"lidar.sectors = {cfg.lidar.sectors}: must equal camera.sectors "
                           f"({cfg.camera.sectors}); the planner fuses sector by sector")

@@ -118,9 +118,10 @@ class SectorOccupancy(_Message):
     ``occupancy`` sums to 1 (or is all zero). ``unknown`` marks sectors the sensor could
     not judge (too few features, no beams). ``feature_count`` is the camera's features
     per sector (0 for the lidar). ``nearest_range_m`` is the lidar's nearest return per
-    sector (+inf when none; +inf for the camera). ``free_distance_m`` is how far the
-    vehicle can fly along the sector's centre before its clearance corridor meets a
-    return (+inf when clear; the camera leaves it +inf).
+    sector (+inf when none); the camera's metric depth (foam mode) gives its nearest
+    obstacle feature, eq. 1 alone +inf. ``free_distance_m`` is how far the vehicle can
+    fly along the sector's centre before its clearance corridor meets a return (+inf when
+    clear); for the camera also no further than its view is known free.
     """
 
     stamp_ns: int = spec(lo=0)
@@ -140,6 +141,11 @@ class SectorOccupancy(_Message):
                                             max_len=MAX_BEAMS, nonfinite_ok=True)
     polar_seen_m: np.ndarray | None = spec(default=None, optional=True, dtype="float32",
                                            same_len="polar_range_m", nonfinite_ok=True)
+    # The camera's depth (foam mode): per sector the share of its features whose depth
+    # the parallax resolved, 0 (none: the free distance is a lower bound) to 1. None from
+    # the lidar and from eq. 1 alone.
+    depth_confidence: tuple[float, ...] | None = spec(default=None, optional=True, lo=0.0,
+                                                      hi=1.0, same_len="occupancy")
 
     def __post_init__(self) -> None:
         for name in ("polar_range_m", "polar_seen_m"):

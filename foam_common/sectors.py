@@ -90,3 +90,32 @@ def polar_bearings_rad(bins: int) -> np.ndarray:
 def wrap_angle(a: float) -> float:
     """An angle in [-pi, pi)."""
     return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def corridor_rays(m: int, hfov_rad: float) -> np.ndarray:
+    """Unit directions (2M + 1, 2) along every sector's edges and centre (neighbours share
+    an edge): a free distance holds for *any* heading inside a sector when it holds along
+    these. Corridors of neighbouring rays overlap out to 2 * half-width / sin(half a
+    sector) (16 m for 9 sectors of a 90 deg FOV at 0.7 m), beyond which braking never
+    limits the speed anyway."""
+    rays = hfov_rad / 2 - np.arange(2 * m + 1) * (hfov_rad / (2 * m))
+    return np.stack([np.cos(rays), np.sin(rays)], axis=1)
+
+
+def corridor_free_distance(dirs: np.ndarray, px: np.ndarray, py: np.ndarray,
+                           half_width_m: float) -> np.ndarray:
+    """Per sector, how far a disc of radius ``half_width_m`` travels along any of its
+    :func:`corridor_rays` before it touches one of the points (body frame, metres)."""
+    m = (len(dirs) - 1) // 2
+    hw = half_width_m
+    if px.size == 0:
+        return np.full(m, np.inf)
+    along = dirs[:, :1] * px + dirs[:, 1:] * py  # (2M + 1, N)
+    lateral = np.abs(dirs[:, :1] * py - dirs[:, 1:] * px)
+    # a point the disc moves away from (along <= 0) never stops it, even one already
+    # inside the disc: otherwise a tree within the half-width blocks every heading
+    hits = (lateral < hw) & (along > 0)
+    contact = along - np.sqrt(np.maximum(hw * hw - lateral * lateral, 0.0))
+    per_ray = np.where(hits, contact, np.inf).min(axis=1)
+    per_sector = np.minimum(np.minimum(per_ray[0:-1:2], per_ray[1::2]), per_ray[2::2])
+    return np.maximum(per_sector, 0.0)

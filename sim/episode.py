@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from foam_common.config import SimConfig, parse_resolution
+from foam_common.config import SimConfig, parse_faults, parse_resolution
 from foam_common.messages import (
     EpisodeResult,
     Goal,
@@ -95,6 +95,8 @@ class Episode:
                            cfg.lidar_dropout, np.random.default_rng(rng.integers(2**31)),
                            self.params.radius_m + 0.02)
         self.camera_on, self.lidar_on = camera, lidar
+        self.faults = parse_faults(cfg.faults)
+        self._frozen: np.ndarray | None = None
         # added to every stamp the episode publishes: 0 keeps sim time (lockstep); a wall
         # clock epoch makes the sensors look like real drivers (the MAVLink loop)
         self.stamp_offset_ns = 0
@@ -122,13 +124,19 @@ class Episode:
         """The camera frame and lidar turn due at this tick (None when not due)."""
         image = scan = None
         self._seq += 1
-        if self.camera_on and self.time_ns >= self._next_camera_ns:
+        active = {kind for kind, t_s in self.faults if self.time_ns >= t_s * NS_PER_S}
+        if self.camera_on and self.time_ns >= self._next_camera_ns and \
+                "camera-loss" not in active:
             self._next_camera_ns += int(NS_PER_S / self.cfg.camera_hz)
-            frame = self.camera.render(self.quad)
+            if "camera-freeze" in active and self._frozen is not None:
+                frame = self._frozen  # a driver handing out the same buffer again
+            else:
+                frame = self.camera.render(self.quad)
+                self._frozen = frame
             image = Image(stamp_ns=self.stamp_ns, seq=self._seq, width_px=frame.shape[1],
                           height_px=frame.shape[0], encoding="mono8", data=frame.tobytes(),
                           hfov_rad=self.hfov)
-        if self.lidar_on and self.time_ns >= self._next_lidar_ns:
+        if self.lidar_on and self.time_ns >= self._next_lidar_ns and "lidar-loss" not in active:
             self._next_lidar_ns += int(NS_PER_S / self.cfg.lidar_hz)
             ranges = self.lidar.scan(self.quad)
             scan = LidarScan(stamp_ns=self.stamp_ns, seq=self._seq,
@@ -235,7 +243,8 @@ class Episode:
         self.trace.samples.append(Sample(self.time_ns / NS_PER_S, float(q.pos[0]),
                                          float(q.pos[1]), float(q.pos[2]),
                                          float(np.hypot(*q.vel[:2])), float(q.yaw)))
-        c = self.world.clearance_m(float(q.pos[0]), float(q.pos[1])) - self.params.radius_m
+        c = self.world.clearance_m(float(q.pos[0]), float(q.pos[1]), float(q.pos[2])) - \
+            self.params.radius_m
         self.trace.min_clearance_m = min(self.trace.min_clearance_m, c)
 
     def result(self) -> EpisodeResult:

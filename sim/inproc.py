@@ -33,14 +33,15 @@ class Pipeline:
 
     def run(self, episode: Episode, keep_decisions: bool = False) -> EpisodeResult:
         # at tick 0 perception has no state yet, exactly as the services have none
-        prev_state = None
-        states: deque = deque(maxlen=2)  # what the lidar node holds: the two newest states
+        states: deque = deque(maxlen=2)  # what the sensor nodes hold: the two newest states
         self.planner.set_goal(episode.goal(), None)
         while True:
             t0 = time.perf_counter()
             image, scan = episode.sensors()
             if image is not None:
-                self.camera_occ = perceive_image(self.camera, image, prev_state)
+                # a frozen frame gives nothing: the last occupancy goes stale
+                self.camera_occ = perceive_image(self.camera, image, tuple(states)) or \
+                    self.camera_occ
             if scan is not None:
                 self.lidar_occ = perceive_scan(self.lidar, scan, tuple(states))
             state = episode.state()
@@ -48,7 +49,6 @@ class Pipeline:
             if keep_decisions:
                 self.decisions.append(out.decision)
             episode.apply(out.command, (time.perf_counter() - t0) * 1e3)
-            prev_state = state
             states.append(state)
             if episode.advance():
                 return episode.result()

@@ -97,7 +97,18 @@ def _texture_image(kind: str, rng: np.random.Generator, size: int = 256) -> np.n
         g = cv2.resize(base, (size, size), interpolation=cv2.INTER_NEAREST)
         g = cv2.GaussianBlur(g, (0, 0), 2)
         return np.stack([g * 0.55, g, g * 0.45], axis=2).astype(np.uint8)
-    raise ValueError(f"texture {kind!r}: not bark, stripes, brick, ground or plain")
+    if kind == "glass":  # bird-safe glass: a pale pane with a dot grid and mullions
+        img = np.full((size, size, 3), (170, 190, 200), np.uint8)
+        step = size // 8
+        for i in range(8):
+            for j in range(8):
+                jitter = rng.integers(-4, 5, 2)
+                cv2.circle(img, (int(j * step + step // 2 + jitter[0]),
+                                 int(i * step + step // 2 + jitter[1])), 5,
+                           (40, 50, 60), -1)
+        cv2.rectangle(img, (0, 0), (size - 1, size - 1), (30, 30, 30), 6)
+        return img
+    raise ValueError(f"texture {kind!r}: not bark, stripes, brick, ground, glass or plain")
 
 
 # ---------------------------------------------------------------- the scene
@@ -223,6 +234,7 @@ class Scene:
         self._textures: dict[str, int] = {}
         self.textureless = textureless
         self.obstacle_ids: dict[int, str] = {}
+        self.lidar_transparent: set[int] = set()  # bodies the lidar's beams pass through
         self._build_ground(rng)
         self._build_obstacles(rng)
 
@@ -306,6 +318,20 @@ class Scene:
             v, i, uv, n = _cylinder_mesh(c.radius_m, c.height_m)
             add(c.texture, [[x + c.x_m, y + c.y_m, z + c.height_m / 2] for x, y, z in v],
                 i, uv, n)
+        for k, limb in enumerate(self.world.limbs):
+            # pybullet's cylinder runs along z: pitch it onto x, then yaw it
+            q = pb.getQuaternionFromEuler([0, math.pi / 2, limb.yaw_rad])
+            ux, uy = math.cos(limb.yaw_rad), math.sin(limb.yaw_rad)
+            centre = [limb.x_m + ux * limb.length_m / 2, limb.y_m + uy * limb.length_m / 2,
+                      limb.z_m]
+            col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=limb.radius_m,
+                                          height=limb.length_m, physicsClientId=cid)
+            body = pb.createMultiBody(0, col, -1, centre, q, physicsClientId=cid)
+            self.obstacle_ids[body] = f"limb {k}"
+            rot = np.array(pb.getMatrixFromQuaternion(q)).reshape(3, 3)
+            v, i, uv, n = _cylinder_mesh(limb.radius_m, limb.length_m, segments=8)
+            add(limb.texture, [list(rot @ np.array(p) + centre) for p in v], i, uv,
+                [list(rot @ np.array(x)) for x in n])
         for k, b in enumerate(self.world.boxes):
             half = [b.size_x_m / 2, b.size_y_m / 2, b.height_m / 2]
             col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=cid)
@@ -313,6 +339,8 @@ class Scene:
             body = pb.createMultiBody(0, col, -1, [b.x_m, b.y_m, b.height_m / 2], q,
                                       physicsClientId=cid)
             self.obstacle_ids[body] = f"box {k}"
+            if b.lidar_transparent:
+                self.lidar_transparent.add(body)
             add(b.texture, *_box_mesh(b))
         for texture, (v, i, uv, n) in meshes.items():
             obj = _write_obj(Path(self._tex_dir.name) / f"obstacles_{texture}.obj", v, i, uv, n)
@@ -483,6 +511,10 @@ class Camera:
         return gray
 
 
+GLASS_PASSES = 4  # panes a beam may pass through
+GLASS_STEP_M = 0.2  # past a pane's front face (thicker than any pane) before casting on
+
+
 class Lidar:
     """A 360 deg planar lidar rigidly on the body (it tilts with the vehicle)."""
 
@@ -496,14 +528,33 @@ class Lidar:
         self.noise, self.dropout, self.rng = noise_m, dropout, rng
         self.start = start_offset_m  # rays start outside the vehicle's own collision sphere
 
+    def _cast(self, frm: np.ndarray, to: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """Ranges from the sensor (``frm`` is ``start`` out along ``dirs``); a beam that
+        meets a lidar-transparent body (glass) goes on through it."""
+        cid, glass = self.scene.cid, self.scene.lidar_transparent
+        hits = pb.rayTestBatch(frm.tolist(), to.tolist(), physicsClientId=cid)
+        ranges = np.array([self.start + h[2] * (self.range_m - self.start) if h[0] >= 0
+                           else np.inf for h in hits])
+        for _ in range(GLASS_PASSES):
+            through = [k for k, h in enumerate(hits) if h[0] in glass]
+            if not through:
+                break
+            idx = np.array(through)
+            again = frm[idx] + dirs[idx] * (ranges[idx] - self.start + GLASS_STEP_M)[:, None]
+            hits_again = pb.rayTestBatch(again.tolist(), to[idx].tolist(), physicsClientId=cid)
+            hits = [(-1,)] * len(hits)
+            for k, h in zip(idx, hits_again, strict=True):
+                hits[k] = h
+                start = ranges[k] + GLASS_STEP_M
+                ranges[k] = start + h[2] * (self.range_m - start) if h[0] >= 0 else np.inf
+        return ranges
+
     def scan(self, quad: Quadcopter) -> np.ndarray:
         origin = quad.pos + quad.R[:, 2] * quad.p.lidar_offset_z_m
         dirs = self.dirs_body @ quad.R.T
         frm = origin + dirs * self.start
         to = origin + dirs * self.range_m
-        hits = pb.rayTestBatch(frm.tolist(), to.tolist(), physicsClientId=self.scene.cid)
-        frac = np.array([h[2] if h[0] >= 0 else np.inf for h in hits])
-        ranges = self.start + frac * (self.range_m - self.start)
+        ranges = self._cast(frm, to, dirs)
         if self.noise > 0:
             ranges = ranges + self.rng.normal(0.0, self.noise, ranges.shape)
         if self.dropout > 0:

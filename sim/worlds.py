@@ -9,6 +9,8 @@ Built-in worlds:
 - ``forest``: the reference forest for comparisons with published work: trees on a
   5 m grid jittered by +-2.5 m (about one per 25 m^2), trunk radius 0.15-0.4 m, a 40 m
   course; ``forest-dense`` is a 3 m grid jittered by +-1.5 m (about one per 9 m^2).
+- ``forest-limbs``: the forest with branches at flight height (a 2-D lidar misses them).
+- ``glass``: rows of glass panes across the way (a lidar sees through them).
 - ``bugtrap``: a U-shaped wall open away from the goal, with the start inside it.
 - ``town``: box buildings along streets, the goal across town.
 - a file: TOML or JSON (see ``sim/worlds/example.toml``).
@@ -44,6 +46,27 @@ class Cylinder:
 
 
 @dataclass(frozen=True)
+class Limb:
+    """A horizontal branch reaching out of a trunk: a cylinder from (x, y) along
+    ``yaw_rad`` for ``length_m`` at height ``z_m``."""
+
+    x_m: float
+    y_m: float
+    z_m: float
+    yaw_rad: float
+    length_m: float
+    radius_m: float = 0.08
+    texture: str = "bark"
+
+    def distance_m(self, x: float, y: float, z: float) -> float:
+        """From a point to the limb's surface (negative inside)."""
+        ux, uy = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        t = min(max((x - self.x_m) * ux + (y - self.y_m) * uy, 0.0), self.length_m)
+        return math.dist((x, y, z), (self.x_m + t * ux, self.y_m + t * uy, self.z_m)) - \
+            self.radius_m
+
+
+@dataclass(frozen=True)
 class Box:
     """An axis-aligned-then-yawed box standing on the ground."""
 
@@ -54,6 +77,8 @@ class Box:
     height_m: float
     yaw_rad: float = 0.0
     texture: str = "brick"
+    # glass: the lidar's beams pass through it (no return), the camera sees its markings
+    lidar_transparent: bool = False
 
 
 @dataclass(frozen=True)
@@ -66,12 +91,14 @@ class World:
     altitude_m: float = 2.0
     cylinders: tuple[Cylinder, ...] = ()
     boxes: tuple[Box, ...] = ()
+    limbs: tuple[Limb, ...] = ()
     bounds_m: tuple[float, float, float, float] = (-10.0, -10.0, 50.0, 10.0)
     extra: dict[str, Any] = field(default_factory=dict)
     _cache: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
-    def clearance_m(self, x: float, y: float) -> float:
-        """Distance from (x, y) to the nearest obstacle surface (negative inside)."""
+    def clearance_m(self, x: float, y: float, z: float | None = None) -> float:
+        """Distance from (x, y) to the nearest obstacle surface (negative inside); the
+        limbs count at height ``z`` (the flight altitude when None)."""
         best = math.inf
         if self.cylinders:
             c = self._cyl_array
@@ -79,6 +106,9 @@ class World:
             best = float(d.min())
         for b in self.boxes:
             best = min(best, _box_distance(b, x, y))
+        if self.limbs:
+            z = self.altitude_m if z is None else z
+            best = min(best, min(limb.distance_m(x, y, z) for limb in self.limbs))
         return best
 
     @property
@@ -142,6 +172,62 @@ def forest(seed: int = 0, grid_m: float = 5.0, jitter_m: float = 2.5,
                  extra={"grid_m": grid_m, "jitter_m": jitter_m})
 
 
+def forest_limbs(seed: int = 0) -> World:
+    """The forest with branches at flight height: a 2-D lidar's plane misses them.
+
+    Each tree within 6 m of the course puts out, with probability 0.7, a horizontal limb
+    1.5-3 m long in a random direction, 0.16 m thick, its axis 0.2-0.32 m above or
+    0.1-0.3 m below the vehicle's centre at the flight altitude: inside the vehicle's
+    0.3 m collision radius, outside the level scan plane (the lidar sits 0.08 m above the
+    centre). Only a pitch or roll of several degrees sweeps the plane across a limb, and
+    then for a moment and a few metres ahead.
+    """
+    base = forest(seed, name="forest-limbs")
+    rng = np.random.default_rng(seed + 1_000_003)
+    limbs = []
+    for c in base.cylinders:
+        if abs(c.y_m) > 6.0 or rng.random() > 0.7:
+            continue
+        above = rng.random() < 0.5
+        dz = float(rng.uniform(0.2, 0.32) if above else -rng.uniform(0.1, 0.3))
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        limbs.append(Limb(c.x_m + c.radius_m * 0.5 * math.cos(yaw),
+                          c.y_m + c.radius_m * 0.5 * math.sin(yaw), base.altitude_m + dz, yaw,
+                          float(rng.uniform(1.5, 3.0)) + c.radius_m * 0.5))
+    return _replace(base, limbs=tuple(limbs), extra={**base.extra, "limbs": len(limbs)})
+
+
+def glass(seed: int = 0, course_m: float = 40.0) -> World:
+    """Glass panes across the way, which a lidar sees through.
+
+    Rows of panes 3 m tall and 3-6 m wide every 7 m along the course, each row's panes
+    with gaps of 2.5-4 m between them at a random lateral offset, so the straight line is
+    blocked several times. Glass returns nothing to a lidar's beam (it passes through to
+    whatever stands behind); the sim renders the panes with the dot-and-frame markings of
+    bird-safe glass, which is what a camera finds corners on. Clear glass without
+    markings is invisible to both sensors: not modelled.
+    """
+    rng = np.random.default_rng(seed)
+    boxes = []
+    for x in np.arange(7.0, course_m - 4.0, 7.0):
+        y = float(rng.uniform(-6.0, 0.0)) - 8.0
+        while y < 10.0:
+            width = float(rng.uniform(3.0, 6.0))
+            boxes.append(Box(float(x + rng.uniform(-1.0, 1.0)), y + width / 2, 0.06, width, 3.0,
+                             float(rng.uniform(-0.3, 0.3)), "glass", lidar_transparent=True))
+            y += width + float(rng.uniform(2.5, 4.0))
+    yaw = float(rng.uniform(-math.pi / 6, math.pi / 6))
+    return World(name="glass", seed=seed, start_xy_m=(0.0, 0.0), start_yaw_rad=yaw,
+                 goal_xy_m=(course_m, 0.0), boxes=tuple(boxes),
+                 bounds_m=(-10.0, -15.0, course_m + 10.0, 15.0))
+
+
+def _replace(world: World, **kw: Any) -> World:
+    import dataclasses
+
+    return dataclasses.replace(world, _cache={}, **kw)
+
+
 def forest_dense(seed: int = 0, course_m: float = 40.0) -> World:
     return forest(seed, grid_m=3.0, jitter_m=1.5, course_m=course_m, name="forest-dense")
 
@@ -183,6 +269,8 @@ BUILDERS = {
     "pole": pole,
     "forest": forest,
     "forest-dense": forest_dense,
+    "forest-limbs": forest_limbs,
+    "glass": glass,
     "bugtrap": bugtrap,
     "town": town,
 }

@@ -26,21 +26,41 @@ Extensions (each a switch in :class:`CameraConfig`, all on in foam mode):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from foam_common.config import CameraConfig, resolve_switch
+from foam_common.frames import Pose, pose_at
 from foam_common.messages import Image, SectorOccupancy, VehicleState
-from foam_common.sectors import focal_px, sector_of_column
+from foam_common.sectors import (
+    corridor_free_distance,
+    corridor_rays,
+    focal_px,
+    polar_bin,
+    sector_of_bearing,
+    sector_of_column,
+)
+from services.camera.depth import (
+    DepthSettings,
+    FeatureDepth,
+    camera_matrix_enu,
+    feature_depths,
+    polar_profile,
+)
 
 NS_PER_S = 1e9
 REPLENISH_EVERY_FRAMES = 4  # new corners every 4th frame keeps tracks dense at 30 Hz
 REPLENISH_BELOW_FRACTION = 0.5  # ... or at once when fewer than half the wanted tracks live
 LK_MAX_ERROR = 30.0  # LK residual above this: a lost feature
+POLAR_BINS = 360  # the metric camera's profile: the lidar's 1 deg bins
+CORRIDOR_HALF_WIDTH_M = 0.7  # a sector's free distance: the lidar's corridor
+AGREE_SHARE = 0.15  # a track's successive depth estimates agree within this share
 
 
 @dataclass(frozen=True)
@@ -62,17 +82,33 @@ class CameraCore:
         self.derotate = resolve_switch(cfg.derotate, cfg.mode)
         self.unknown_sparse = resolve_switch(cfg.unknown_when_sparse, cfg.mode)
         self.band = resolve_switch(cfg.horizon_band, cfg.mode)
+        # depth needs tracks that live longer than one frame: only with track_features
+        self.metric = resolve_switch(cfg.metric_depth, cfg.mode) and self.track
+        # positions kept per track (newest last): eq. 1's span, or the parallax's
+        self._n_hist = max(cfg.flow_frames, cfg.depth_frames if self.metric else 0) + 1
+        self._rays = corridor_rays(self.m, math.radians(cfg.hfov_deg))
         win = (cfg.lk_window_px, cfg.lk_window_px)
         self._lk_params = dict(winSize=win, maxLevel=cfg.lk_levels,
                         criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
         self._seq = 0
+        self.frozen_frames = 0
         self.reset()
 
     def reset(self) -> None:
         # f_{k-1} .. f_{k-flow_frames}: the current frame is tracked back through these
         self._frames: deque[tuple[np.ndarray, int]] = deque(maxlen=self.cfg.flow_frames)
-        self._tracks = np.empty((0, self.cfg.flow_frames + 1, 2), np.float32)  # newest last
+        self._tracks = np.empty((0, self._n_hist, 2), np.float32)  # newest last
         self._age = np.empty(0, np.int32)
+        # per track: its last triangulated world point and how many estimates in a row
+        # agreed with the one before (a mismatch or a feature sliding along an edge jumps)
+        self._point = np.full((0, 3), np.nan)
+        self._agree = np.empty(0, np.int32)
+        self._live = np.empty(0, np.int64)  # tracks used in the current frame
+        self._poses: deque[Pose | None] = deque(maxlen=self._n_hist)  # per frame, newest last
+        # per frame: the camera's rotation to ENU and its position (NaN without a pose)
+        self._cam_r: deque[np.ndarray] = deque(maxlen=self._n_hist)
+        self._cam_c: deque[np.ndarray] = deque(maxlen=self._n_hist)
+        self.last_depth: FeatureDepth | None = None
         self._frame_index = 0
         self.last_features: FeatureFlow | None = None
 
@@ -142,12 +178,13 @@ class CameraCore:
 
     def _flow_tracked(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.cfg
-        n_hist = cfg.flow_frames + 1
+        n_hist = self._n_hist
         if self._frames and len(self._tracks):
             prev_img = self._frames[-1][0]
             nxt, ok = self._lk(prev_img, frame, self._tracks[:, -1])
             self._tracks = np.concatenate([self._tracks[:, 1:], nxt[:, None]], axis=1)[ok]
             self._age = np.minimum(self._age[ok] + 1, n_hist - 1)
+            self._point, self._agree = self._point[ok], self._agree[ok]
         want = cfg.max_corners
         if (self._frame_index % REPLENISH_EVERY_FRAMES == 0
                 or len(self._tracks) < REPLENISH_BELOW_FRACTION * want):
@@ -161,29 +198,42 @@ class CameraCore:
                 hist = np.repeat(new[:, None, :], n_hist, axis=1)
                 self._tracks = np.concatenate([self._tracks, hist.astype(np.float32)])
                 self._age = np.concatenate([self._age, np.zeros(len(new), np.int32)])
-        live = self._age > 0
-        pts = self._tracks[live, -1]
-        age = self._age[live]
-        first = self._tracks[live, n_hist - 1 - age]  # position `age` frames ago
+                self._point = np.concatenate([self._point, np.full((len(new), 3), np.nan)])
+                self._agree = np.concatenate([self._agree, np.zeros(len(new), np.int32)])
+        self._live = np.flatnonzero(self._age > 0)
+        pts = self._tracks[self._live, -1]
+        age = np.minimum(self._age[self._live], cfg.flow_frames)  # eq. 1's span
+        first = self._tracks[self._live, n_hist - 1 - age]  # position `age` frames ago
         return pts, (pts - first) / age[:, None]
 
     # ------------------------------------------------------------ entry point
 
     def process(self, frame: np.ndarray, stamp_ns: int, *, hfov_rad: float | None = None,
                 yaw_rate_rad_s: float = 0.0, roll_rad: float = 0.0,
-                pitch_rad: float = 0.0) -> SectorOccupancy:
-        """Eq. 1 for one frame. ``frame`` is (H, W) uint8 grayscale."""
+                pitch_rad: float = 0.0, pose: Pose | None = None) -> SectorOccupancy | None:
+        """Eq. 1 for one frame. ``frame`` is (H, W) uint8 grayscale. ``pose``: where the
+        camera's vehicle was at ``stamp_ns`` (the metric depth needs it). None for a
+        frozen frame (identical to the previous one): the camera is then stale."""
         if frame.ndim != 2 or frame.dtype != np.uint8:
             raise ValueError(f"frame: expected (H, W) uint8 grayscale, got {frame.shape} "
                              f"{frame.dtype}")
         hfov = math.radians(self.cfg.hfov_deg) if hfov_rad is None else hfov_rad
         if self._frames and self._frames[-1][0].shape != frame.shape:
             self.reset()  # a resolution change invalidates every track
+        if self._frames and np.array_equal(self._frames[-1][0], frame):
+            # the very same pixels again: a driver re-sending its last buffer (a real
+            # sensor's noise never repeats a frame). No flow would read as "all free".
+            self.frozen_frames += 1
+            return None
         dt_s = (stamp_ns - self._frames[-1][1]) / NS_PER_S if self._frames else 0.0
 
         pts, disp = self._flow_tracked(frame) if self.track else self._flow_paper(frame)
         self._frames.append((frame, stamp_ns))
+        self._poses.append(pose)
+        self._cam_r.append(camera_matrix_enu(pose) if pose else np.full((3, 3), np.nan))
+        self._cam_c.append(pose.position_enu_m if pose else np.full(3, np.nan))
         self._frame_index += 1
+        depth = self._depth(frame.shape, hfov) if self.metric else None
 
         if self.derotate and len(pts) and dt_s > 0:
             disp = disp - self.rotation_flow_px(pts, frame.shape, hfov, yaw_rate_rad_s, dt_s)
@@ -195,10 +245,54 @@ class CameraCore:
         sector = sector_of_column(pts[:, 0], frame.shape[1], self.m, hfov) if len(pts) else \
             np.zeros(0, np.int64)
         self.last_features = FeatureFlow(pts, flow, sector)
-        return self._occupancy(stamp_ns, hfov, flow, sector)
+        return self._occupancy(stamp_ns, hfov, flow, sector, depth)
 
-    def _occupancy(self, stamp_ns: int, hfov: float, flow: np.ndarray,
-                   sector: np.ndarray) -> SectorOccupancy:
+    def _depth(self, shape: tuple[int, int], hfov: float) -> FeatureDepth | None:
+        """Each live track's depth from its parallax since the oldest frame it was seen in
+        (at most ``depth_frames``) with a pose; None without poses."""
+        cfg = self.cfg
+        poses, n_hist = self._poses, self._n_hist
+        now = poses[-1]
+        if now is None:
+            self.last_depth = None
+            return None
+        h, w = shape
+        known = np.array([p is not None for p in poses])  # oldest first
+        age = self._age[self._live]
+        mid_age = age // 2
+        last = len(poses) - 1
+        # the oldest frame the track was seen in (at most depth_frames back) and the one
+        # halfway, both with a pose
+        use = (age >= 2) & (age <= last)
+        use[use] &= known[last - age[use]] & known[last - mid_age[use]]
+        tracks = self._tracks[self._live[use]]
+        age, mid_age = age[use], mid_age[use]
+        rows = np.arange(len(age))
+        s = DepthSettings(
+            focal_px=focal_px(w, hfov), cx_px=(w - 1) / 2, cy_px=(h - 1) / 2,
+            noise_px=cfg.feature_noise_px, max_rel_error=cfg.depth_max_rel_error,
+            consistency_px=cfg.consistency_px, obstacle_band_m=cfg.obstacle_band_m,
+            seen_below_rad=math.radians(cfg.band_below_deg),
+            seen_above_rad=math.radians(cfg.seen_above_deg))
+        cam_r, cam_c = np.stack(self._cam_r), np.stack(self._cam_c)
+        fd = feature_depths(
+            tracks[:, -1], tracks[rows, n_hist - 1 - age], tracks[rows, n_hist - 1 - mid_age],
+            now, cam_r[last - age], cam_c[last - age], cam_r[last - mid_age],
+            cam_c[last - mid_age], s)
+        # an obstacle only once successive estimates agree
+        idx = self._live[use]
+        jump = np.linalg.norm(fd.point_enu_m - self._point[idx], axis=1)  # NaN: no pair
+        agree = fd.metric & (jump <= AGREE_SHARE * np.where(fd.metric, fd.range_m, 0.0))
+        self._agree[idx] = np.where(agree, self._agree[idx] + 1, 0)
+        self._point[idx] = fd.point_enu_m
+        fd = dataclasses.replace(fd, obstacle=fd.obstacle &
+                                 (self._agree[idx] >= cfg.depth_confirmations))
+        self.last_depth = fd
+        self._depth_settings = s
+        return fd
+
+    def _occupancy(self, stamp_ns: int, hfov: float, flow: np.ndarray, sector: np.ndarray,
+                   depth: FeatureDepth | None = None) -> SectorOccupancy:
         m = self.m
         per_sector = np.bincount(sector, weights=flow, minlength=m)[:m]
         counts = np.bincount(sector, minlength=m)[:m]
@@ -209,18 +303,54 @@ class CameraCore:
         else:
             unknown = (False,) * m
         self._seq += 1
-        inf = (math.inf,) * m
+        nearest = free = (math.inf,) * m
+        polar_range = polar_seen = confidence = None
+        if depth is not None:
+            nearest, free, confidence, polar_range, polar_seen = self._metric_sectors(
+                depth, hfov)
         return SectorOccupancy(stamp_ns=stamp_ns, seq=self._seq, source="camera", hfov_rad=hfov,
                                occupancy=tuple(float(x) for x in occ), unknown=unknown,
                                feature_count=tuple(int(c) for c in counts),
-                               nearest_range_m=inf, free_distance_m=inf)
+                               nearest_range_m=nearest, free_distance_m=free,
+                               polar_range_m=polar_range, polar_seen_m=polar_seen,
+                               depth_confidence=confidence)
+
+    def _metric_sectors(self, fd: FeatureDepth, hfov: float) -> tuple:
+        """Per sector: nearest obstacle, free distance (corridor, and no further than the
+        view is known free), the share of features with a depth; the polar profile."""
+        m = self.m
+        polar_range, polar_seen = polar_profile(fd, self._depth_settings, POLAR_BINS, hfov)
+        sector = sector_of_bearing(fd.bearing_rad, m, hfov)
+        inside = sector >= 0
+        nearest = np.full(m, np.inf)
+        obs = fd.obstacle & inside
+        horizontal = np.where(fd.metric, fd.range_m * np.cos(fd.elevation_rad), np.inf)
+        if obs.any():
+            np.minimum.at(nearest, sector[obs], horizontal[obs])
+        o = fd.obstacle
+        free = corridor_free_distance(self._rays, horizontal[o] * np.cos(fd.bearing_rad[o]),
+                                      horizontal[o] * np.sin(fd.bearing_rad[o]),
+                                      CORRIDOR_HALF_WIDTH_M)
+        centres = polar_bin(hfov / 2 - (np.arange(m) + 0.5) * hfov / m, POLAR_BINS)
+        free = np.minimum(free, polar_seen[centres])
+        counts = np.bincount(sector[inside], minlength=m)[:m]
+        resolved = np.bincount(sector[inside & fd.metric], minlength=m)[:m]
+        confidence = np.divide(resolved, counts, out=np.zeros(m), where=counts > 0)
+        return (tuple(float(x) for x in nearest), tuple(float(x) for x in free),
+                tuple(float(x) for x in confidence), polar_range, polar_seen)
 
 
-def perceive_image(core: CameraCore, image: Image, state: VehicleState | None
-                   ) -> SectorOccupancy:
-    """The camera node's work on one Image, given the newest state (or none)."""
-    kw = {}
-    if state is not None:
+def perceive_image(core: CameraCore, image: Image,
+                   states: Sequence[VehicleState] | VehicleState | None
+                   ) -> SectorOccupancy | None:
+    """The camera node's work on one Image, given the newest states (oldest first; or one
+    state, or none): eq. 1 derotates with the newest, the depth takes the pose at the
+    frame's stamp."""
+    if isinstance(states, VehicleState):
+        states = (states,)
+    kw: dict = {}
+    if states:
+        state = states[-1]
         kw = dict(yaw_rate_rad_s=state.yaw_rate_rad_s, roll_rad=state.roll_rad,
-                  pitch_rad=state.pitch_rad)
+                  pitch_rad=state.pitch_rad, pose=pose_at(states, image.stamp_ns))
     return core.process(image.to_array(), image.stamp_ns, hfov_rad=image.hfov_rad, **kw)

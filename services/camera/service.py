@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections import deque
 
 import cv2
 import numpy as np
@@ -30,7 +31,10 @@ class CameraService(Service):
     def setup(self) -> None:
         c = self.cfg.camera
         self.core = CameraCore(c)
-        self.state: Latest[m.VehicleState] = self.bus.latest(self.keys.state, m.VehicleState)
+        # the two newest states: the depth takes the pose at each frame's stamp
+        self.states: deque[m.VehicleState] = deque(maxlen=2)
+        self.bus.subscribe(self.keys.state, m.VehicleState,
+                           lambda s, _arrived: self.states.append(s))
         self.out = self.bus.publisher(self.keys.camera_occupancy)
         self.image_out = self.bus.publisher(self.keys.image) if c.publish_image else None
         self._last_image_pub = 0.0
@@ -70,10 +74,17 @@ class CameraService(Service):
 
     def _perceive(self, image: m.Image) -> None:
         try:
-            occ = perceive_image(self.core, image, self.state.get())
+            occ = perceive_image(self.core, image, tuple(self.states))
         except ValueError as exc:  # an undecodable JPEG, a wrong shape
             self.counters.add("rejected")
             self.log.warning("frame %d rejected: %s", image.seq, exc)
+            return
+        if occ is None:  # frozen: publish nothing, the planner's camera watchdog trips
+            self.counters.add("frozen")
+            if self.core.frozen_frames == 1 or self.core.frozen_frames % 300 == 0:
+                self.log.warning("frame %d repeats the previous one exactly (%d so far): "
+                                 "camera frozen, not published", image.seq,
+                                 self.core.frozen_frames)
             return
         self.out.put(occ)
 

@@ -37,11 +37,17 @@ from collections.abc import Sequence
 import numpy as np
 
 from foam_common.config import LidarConfig, resolve_switch
+from foam_common.frames import pose_at
 from foam_common.messages import LidarScan, SectorOccupancy, VehicleState
-from foam_common.sectors import polar_bin, sector_of_bearing, wrap_angle
+from foam_common.sectors import (
+    corridor_free_distance,
+    corridor_rays,
+    polar_bin,
+    sector_of_bearing,
+    wrap_angle,
+)
 
 FREE_RANGE_M = 30.0  # beyond this a corridor counts as free (+inf): 3x d_max
-EXTRAPOLATE_MAX_S = 0.1  # the attitude is run ahead to the scan's stamp at most this far
 POLAR_BINS = 360  # the 360 deg profile for planners: 1 deg bins (a 0.3 m trunk at 17 m)
 
 
@@ -54,12 +60,7 @@ class LidarCore:
         self.filter_ground = resolve_switch(cfg.filter_ground, cfg.mode)
         self._geometry_key: tuple | None = None
         self._seq = 0
-        # free distance holds for *any* heading inside a sector: rays along every sector's
-        # edges and centre (2M + 1, neighbours share an edge). Corridors of neighbouring
-        # rays overlap out to 2 * half-width / sin(half a sector) (16 m for 9 sectors of a
-        # 90 deg FOV at 0.7 m), beyond which braking never limits the speed anyway.
-        rays = self.hfov / 2 - np.arange(2 * self.m + 1) * (self.hfov / (2 * self.m))
-        self._dir = np.stack([np.cos(rays), np.sin(rays)], axis=1)  # (2M + 1, 2)
+        self._dir = corridor_rays(self.m, self.hfov)
 
     def _geometry(self, scan: LidarScan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-beam cos, sin and sector index, cached while the scan layout is unchanged."""
@@ -116,7 +117,8 @@ class LidarCore:
         near = valid & (r < FREE_RANGE_M)
         px, py = r[near] * cos_a[near], r[near] * sin_a[near]
         ahead = px > -cfg.corridor_half_width_m
-        free = self._free_distance(px[ahead], py[ahead])
+        free = corridor_free_distance(self._dir, px[ahead], py[ahead],
+                                      cfg.corridor_half_width_m)
         # a beam that met the ground saw nothing beyond it: a tilted lidar (nose down while
         # accelerating) is blind ahead, and "no obstacle seen" must not read as "free"
         seen = ground & in_fov
@@ -142,41 +144,6 @@ class LidarCore:
             free_distance_m=tuple(float(x) for x in free),
             polar_range_m=polar, polar_seen_m=polar_seen)
 
-    def _free_distance(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-        """Distance a disc of the corridor's half-width travels along each sector centre."""
-        hw = self.cfg.corridor_half_width_m
-        if px.size == 0:
-            return np.full(self.m, np.inf)
-        along = self._dir[:, :1] * px + self._dir[:, 1:] * py  # (M, N)
-        lateral = np.abs(self._dir[:, :1] * py - self._dir[:, 1:] * px)
-        # a return the disc moves away from (along <= 0) never stops it, even one already
-        # inside the disc: otherwise a tree within the half-width blocks every heading
-        hits = (lateral < hw) & (along > 0)
-        contact = along - np.sqrt(np.maximum(hw * hw - lateral * lateral, 0.0))
-        per_ray = np.where(hits, contact, np.inf).min(axis=1)
-        per_sector = np.minimum(np.minimum(per_ray[0:-1:2], per_ray[1::2]), per_ray[2::2])
-        return np.maximum(per_sector, 0.0)
-
-
-def attitude_at(states: Sequence[VehicleState], stamp_ns: int) -> tuple[float, float, float]:
-    """(roll, pitch, height) at ``stamp_ns``, extrapolated from the two newest states.
-
-    The newest state a driver holds is older than its scan, and a multirotor pitches at
-    100+ deg/s when it accelerates: 3 deg of pitch error at 6 m puts a ground hit 0.3 m
-    above the ground, which is an obstacle for the ground filter (phantom trunks ahead
-    at every hard start, seen in the sim). The extrapolation is limited to
-    ``EXTRAPOLATE_MAX_S`` so a stale state is not run far ahead.
-    """
-    new = states[-1]
-    att = np.array([new.roll_rad, new.pitch_rad, new.position_enu_m[2]])
-    if len(states) >= 2 and states[-2].stamp_ns < new.stamp_ns:
-        old = states[-2]
-        dt = (new.stamp_ns - old.stamp_ns) / 1e9
-        ahead = min(max((stamp_ns - new.stamp_ns) / 1e9, 0.0), EXTRAPOLATE_MAX_S)
-        rate = (att - np.array([old.roll_rad, old.pitch_rad, old.position_enu_m[2]])) / dt
-        att = att + rate * ahead
-    return float(att[0]), float(att[1]), float(att[2])
-
 
 def perceive_scan(core: LidarCore, scan: LidarScan,
                   states: Sequence[VehicleState] | VehicleState | None) -> SectorOccupancy:
@@ -186,5 +153,6 @@ def perceive_scan(core: LidarCore, scan: LidarScan,
         states = (states,)
     if not states:
         return core.process(scan)
-    roll, pitch, height = attitude_at(states, scan.stamp_ns)
-    return core.process(scan, roll_rad=roll, pitch_rad=pitch, height_m=height)
+    pose = pose_at(states, scan.stamp_ns)
+    return core.process(scan, roll_rad=pose.roll_rad, pitch_rad=pose.pitch_rad,
+                        height_m=float(pose.position_enu_m[2]))

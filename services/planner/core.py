@@ -313,10 +313,11 @@ class PlannerCore:
         if cfg.mode in ("px4-cp", "ardupilot-bendyruler"):
             return self._plan_baseline(now_ns, source_ns, state, p, sensors, lidar, cap,
                                        altitude, pos, goal_xy, goal_bearing, dist)
-        if cfg.mode == "foam" and lidar is not None and lidar.polar_range_m is not None:
-            return self._plan_fast(now_ns, source_ns, state, p, blind, sensors, lidar, cap,
+        profiles = [x for x in (lidar, camera) if x is not None and x.polar_range_m is not None]
+        if cfg.mode == "foam" and profiles:
+            return self._plan_fast(now_ns, source_ns, state, p, blind, sensors, profiles, cap,
                                    cruise, altitude, pos, goal_xy, goal_bearing, dist)
-        # the sector planner; also foam's without a lidar scan (camera-only, capped)
+        # the sector planner; also foam's without any profile (eq. 1 alone)
         return self._plan_sector(now_ns, source_ns, state, p, blind, sensors, lidar, cap,
                                  cruise, altitude, pos, goal_xy, goal_bearing, dist)
 
@@ -347,7 +348,7 @@ class PlannerCore:
                             cap=c.speed_m_s, dist=dist)
 
     def _plan_fast(self, now_ns: int, source_ns: int, state: VehicleState, p: np.ndarray,
-                   blind: np.ndarray, sensors: str, lidar: SectorOccupancy, cap: float,
+                   blind: np.ndarray, sensors: str, profiles: list[SectorOccupancy], cap: float,
                    cruise: float, altitude: float, pos: np.ndarray, goal_xy: np.ndarray,
                    goal_bearing: float, dist: float) -> PlanOutput:
         yaw = state.yaw_rad
@@ -357,7 +358,8 @@ class PlannerCore:
         else:  # back to the start-goal line
             carrot = carrot_enu(pos, self._start, goal_xy, self.cfg.carrot_m)
             desired = math.atan2(carrot[1] - pos[1], carrot[0] - pos[0])
-        c = self.fast.plan(now_ns, state, lidar, p, blind, cruise, cap, desired, goal_xy, dist)
+        c = self.fast.plan(now_ns, state, profiles, p, blind, cruise, cap, desired, goal_xy,
+                           dist)
         rel = wrap_angle(c.course_rad - yaw)
         chosen = int(sector_of_bearing(rel, self.m, self.hfov))
         half = self.hfov / 2

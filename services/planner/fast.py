@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -91,6 +92,9 @@ ESCAPE_MAX_S = 20.0
 ESCAPE_EXIT_GAIN_M = 1.0
 GOAL_DECEL_SHARE = 0.5  # the final approach brakes at half the tilt limit's deceleration
 GOAL_PASS_M = 0.6  # a velocity passing this close to the goal needs no slowing down
+PROBE_BELOW_M_S = 0.3  # camera only and slower than this: probe for parallax
+PROBE_M_S = 0.4
+PROBE_CLEAR_M = 1.0  # ... while no known obstacle lies this far along the course
 WAVEFRONT_EVERY_S = 0.5
 WAVEFRONT_RES_M = 0.4
 WAVEFRONT_LOOK_M = 2.0  # the escape course points at the best cell this far away
@@ -252,7 +256,7 @@ class FastPlanner:
     def reset(self) -> None:
         self._poses: deque[tuple[int, float, float, float]] = deque()
         self._field: DistanceField | None = None
-        self._field_stamp: int | None = None
+        self._last_stamp: dict[str, int] = {}  # per sensor, its newest profile's stamp
         # the last scans: (stamp, returns in the world, origin, yaw, how far each bin saw
         # free space)
         self._scans: deque[tuple[int, np.ndarray, np.ndarray, float, np.ndarray]] = deque()
@@ -279,35 +283,54 @@ class FastPlanner:
                 break
         return best[1], best[2], best[3]
 
-    def _update_field(self, lidar: SectorOccupancy) -> None:
-        if lidar.stamp_ns == self._field_stamp or lidar.polar_range_m is None:
+    def _update_field(self, profiles: Sequence[SectorOccupancy]) -> None:
+        """Remember each new profile (the lidar's scan, the metric camera's view) and
+        rebuild the field over the returns of every sensor's remembered profiles: a place
+        either sensor sees an obstacle at is an obstacle."""
+        new = [p for p in profiles if p.polar_range_m is not None and
+               self._last_stamp.get(p.source) != p.stamp_ns]
+        if not new:
             return
-        x, y, yaw = self._pose_at(lidar.stamp_ns)
-        r = np.asarray(lidar.polar_range_m, np.float64)
+        for p in new:
+            self._last_stamp[p.source] = p.stamp_ns
+            self._remember(p)
+        newest = max(s[0] for s in self._scans)
+        while newest - self._scans[0][0] > SCAN_MEMORY_S * 1e9:
+            self._scans.popleft()
+        self._field = DistanceField(np.concatenate([s[1] for s in self._scans]),
+                                    self._scans[-1][2])
+
+    def _remember(self, profile: SectorOccupancy) -> None:
+        x, y, yaw = self._pose_at(profile.stamp_ns)
+        r = np.asarray(profile.polar_range_m, np.float64)
         k = r.size
         bearing = polar_bearings_rad(k) + yaw
         hit = np.isfinite(r) & (r < GRID_HALF_M * 1.5)
         pts = np.stack([x + r[hit] * np.cos(bearing[hit]), y + r[hit] * np.sin(bearing[hit])],
                        axis=1)
         origin = np.array([x, y])
-        seen = np.asarray(lidar.polar_seen_m, np.float64) if lidar.polar_seen_m is not None \
+        seen = np.asarray(profile.polar_seen_m, np.float64) if profile.polar_seen_m is not None \
             else np.full(k, np.inf)
         # what this scan saw free: each bin up to its nearest return (behind it is unknown;
         # the return itself is kept at the margin through the field) or to the ground
-        self._scans.append((lidar.stamp_ns, pts, origin, yaw, np.minimum(seen, r)))
-        while lidar.stamp_ns - self._scans[0][0] > SCAN_MEMORY_S * 1e9:
-            self._scans.popleft()
-        self._field = DistanceField(np.concatenate([s[1] for s in self._scans]), origin)
-        self._field_stamp = lidar.stamp_ns
+        # kept in stamp order (the newest first when judging sight)
+        i = len(self._scans)
+        while i and self._scans[i - 1][0] > profile.stamp_ns:
+            i -= 1
+        self._scans.insert(i, (profile.stamp_ns, pts, origin, yaw, np.minimum(seen, r)))
 
     # ------------------------------------------------------------ one decision
 
-    def plan(self, now_ns: int, state: VehicleState, lidar: SectorOccupancy | None,
+    def plan(self, now_ns: int, state: VehicleState, profiles: Sequence[SectorOccupancy],
              p_fused: np.ndarray, blind: np.ndarray, cruise_m_s: float, cap_m_s: float,
              desired_rad: float, goal_xy: np.ndarray, dist_m: float) -> Choice:
-        """``desired_rad``: the world course the vehicle wants (the goal's, or a carrot's)."""
-        if lidar is not None:
-            self._update_field(lidar)
+        """``profiles``: the fresh sensor outputs with a polar profile (the lidar's, the
+        metric camera's); ``desired_rad``: the world course the vehicle wants (the
+        goal's, or a carrot's)."""
+        self._update_field(profiles)
+        lidars = [p for p in profiles if p.source == "lidar"]
+        # the decision's delay counts from the scan's stamp; the camera's without a lidar
+        lidar = lidars[0] if lidars else (profiles[0] if profiles else None)
         field = self._field
         pos = np.array(state.position_enu_m[:2])
         v0 = np.array(state.velocity_enu_m_s[:2])
@@ -336,6 +359,15 @@ class FastPlanner:
             free_along = self._free_along(field, pos, courses) if self.lookahead else \
                 np.full(len(courses), np.inf)
 
+        if not ok.any() and not lidars and field is not None and \
+                float(np.hypot(*v0)) < PROBE_BELOW_M_S and self._probe_clear(field, pos, desired):
+            # the camera alone, hovering: parallax needs motion, so a still camera knows
+            # nothing free. Creep along the desired course while no obstacle is known on it
+            # (a metre at a walking pace); the view fills in as the vehicle moves.
+            self._prev_course = desired
+            self._last_cmd = PROBE_M_S * np.array([math.cos(desired), math.sin(desired)])
+            return Choice(desired, PROBE_M_S, desired, 0, escaping,
+                          "camera probe: moving to see depth")
         if not ok.any():
             # no steerable way: brake, nose on the longest free course
             best = int(np.argmax(np.minimum(free_along, LOOK_MAX_M) +
@@ -403,6 +435,11 @@ class FastPlanner:
         ok = clear >= need
         ok[ok] = self._seen_by_a_scan(traj[ok])
         return clear, ok
+
+    def _probe_clear(self, field: DistanceField, pos: np.ndarray, course: float) -> bool:
+        s = np.linspace(0.0, PROBE_CLEAR_M, 8)
+        pts = pos + np.stack([np.cos(course) * s, np.sin(course) * s], axis=1)
+        return bool(field.at(pts).min() >= self.radius + self.cfg.safety_margin_m)
 
     def _seen_by_a_scan(self, traj: np.ndarray) -> np.ndarray:
         """Per trajectory: every point lies where one of the remembered scans saw free

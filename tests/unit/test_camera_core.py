@@ -74,9 +74,8 @@ def test_faster_flow_in_one_sector_raises_its_occupancy():
 
 def test_a_blank_image_gives_no_features_and_unknown_sectors():
     c = core("camera.mode=foam")
-    blank = np.full((H, W), 128, np.uint8)
-    for k in range(4):
-        occ = c.process(blank, k * 33_333_333)
+    for k in range(4):  # textureless, but not the same frame twice (that is a frozen camera)
+        occ = c.process(np.full((H, W), 128 + k, np.uint8), k * 33_333_333)
     assert sum(occ.feature_count) == 0
     assert sum(occ.occupancy) == 0.0
     assert all(occ.unknown)

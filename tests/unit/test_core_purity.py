@@ -10,9 +10,9 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 FORBIDDEN = {"zenoh", "msgpack", "pymavlink", "pybullet"}
 CORES = sorted(REPO.glob("services/*/core.py"))
-# the planner's core is split in pure modules beside it
-PURE = sorted({*CORES, *REPO.glob("services/planner/*.py")} - {
-    REPO / "services/planner/service.py", REPO / "services/planner/__init__.py"})
+# the planner's and the camera's cores are split in pure modules beside them
+PURE = sorted({*CORES, *REPO.glob("services/planner/*.py"), REPO / "services/camera/depth.py"}
+              - {REPO / "services/planner/service.py", REPO / "services/planner/__init__.py"})
 
 
 def imported_modules(path: Path, depth: int = 1) -> set[str]:

@@ -205,22 +205,3 @@ def test_ground_hits_limit_the_sight_but_are_no_obstacles():
     ahead = int(polar_bin(0.0, 360))
     assert not np.isfinite(occ.polar_range_m[ahead])
     assert occ.polar_seen_m[ahead] == pytest.approx(3.9 * math.cos(math.radians(30)), rel=1e-3)
-
-
-def test_the_attitude_is_run_ahead_to_the_scans_stamp():
-    from foam_common.messages import VehicleState
-    from services.lidar.core import attitude_at
-
-    def st(stamp_ms, pitch_deg):
-        return VehicleState(stamp_ms * 1_000_000, 1, (0.0, 0.0, 2.0), (0.0, 0.0, 0.0), 0.0,
-                            math.radians(pitch_deg), 0.0, 0.0, True, "X")
-
-    # pitching down at 150 deg/s: the newest state is 33 ms older than the scan
-    _, pitch, _ = attitude_at((st(0, 10.0), st(33, 15.0)), 66_000_000)
-    assert math.degrees(pitch) == pytest.approx(20.0, abs=0.01)
-    # a stale state is not run far ahead: at most 0.1 s
-    _, pitch, _ = attitude_at((st(0, 10.0), st(33, 15.0)), 1_000_000_000)
-    assert math.degrees(pitch) == pytest.approx(15.0 + 5.0 / 0.033 * 0.1, abs=0.01)
-    # one state: taken as it is
-    _, pitch, _ = attitude_at((st(33, 15.0),), 66_000_000)
-    assert math.degrees(pitch) == pytest.approx(15.0)

@@ -1,0 +1,72 @@
+"""Frames and the vehicle's pose at a sensor's stamp.
+
+The world is ENU, the body FLU (x forward, y left, z up), attitude as roll, pitch, yaw of
+FLU in ENU with ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (pybullet's and the MAVLink bridge's
+convention after its NED conversion): positive pitch puts the nose *down*. The camera
+frame is OpenCV's: x right, y down, z along the optical axis (the nose).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from foam_common.messages import VehicleState
+
+EXTRAPOLATE_MAX_S = 0.1  # a pose is run ahead to a sensor's stamp at most this far
+
+# camera (x right, y down, z forward) -> body FLU: forward = z, left = -x, up = -y
+FLU_FROM_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def enu_from_flu(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """The rotation taking body (FLU) vectors to the world (ENU)."""
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Where the vehicle was at ``stamp_ns``: ENU position and FLU attitude."""
+
+    stamp_ns: int
+    position_enu_m: np.ndarray  # (3,)
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+
+    def enu_from_flu(self) -> np.ndarray:
+        return enu_from_flu(self.roll_rad, self.pitch_rad, self.yaw_rad)
+
+
+def pose_at(states: Sequence[VehicleState], stamp_ns: int) -> Pose:
+    """The pose at ``stamp_ns``, run ahead from the newest of ``states`` (oldest first).
+
+    The newest state a driver holds is older than its frame or scan, and a multirotor
+    pitches at 100+ deg/s when it accelerates: 3 deg of pitch error at 6 m puts a lidar's
+    ground hit 0.3 m above the ground, an obstacle for the ground filter (phantom trunks
+    at every hard start, seen in the sim), and a camera's depth from parallax needs the
+    baseline between frames to a few centimetres. Position runs ahead with the velocity,
+    yaw with the yaw rate, roll and pitch with their rate between the two newest states;
+    never more than ``EXTRAPOLATE_MAX_S`` (a stale state is not run far ahead).
+    """
+    new = states[-1]
+    ahead = min(max((stamp_ns - new.stamp_ns) / 1e9, 0.0), EXTRAPOLATE_MAX_S)
+    pos = np.array(new.position_enu_m, np.float64) + \
+        np.array(new.velocity_enu_m_s, np.float64) * ahead
+    roll, pitch = new.roll_rad, new.pitch_rad
+    if len(states) >= 2 and states[-2].stamp_ns < new.stamp_ns:
+        old = states[-2]
+        dt = (new.stamp_ns - old.stamp_ns) / 1e9
+        roll += (new.roll_rad - old.roll_rad) / dt * ahead
+        pitch += (new.pitch_rad - old.pitch_rad) / dt * ahead
+    return Pose(stamp_ns, pos, roll, pitch, new.yaw_rad + new.yaw_rate_rad_s * ahead)

@@ -1,0 +1,174 @@
+"""Metric depth from a tracked feature's parallax over the vehicle's own motion.
+
+Eq. 1 is a *share* of the image's flow: it cannot tell a trunk at 2 m from one at 9 m,
+and in forward flight the sector ahead always has the least flow (the focus of
+expansion) whatever stands in it. But the vehicle knows how it moved. A feature seen at
+pixel ``p_0`` from pose ``(c_0, R_0)`` and at ``p_1`` from ``(c_1, R_1)`` lies where the
+two viewing rays meet; the rotation between the frames is removed exactly by turning
+each ray into the world frame with its own attitude, so what is left is the parallax of
+the translation ``b = c_0 - c_1``, and
+
+    range r  ~=  |b x d_1| / alpha                  (alpha: the angle between the rays)
+
+For a feature ``phi`` off the direction of motion at range ``r`` the parallax is
+``alpha ~= |b| sin(phi) / r``: it vanishes at the focus of expansion and falls with the
+range. With a feature's position known to ``sigma_px`` (so its ray to
+``sigma = sigma_px / f`` rad), the range is known to ``sqrt(2) sigma / alpha``
+relative. That decides what each feature says:
+
+- *metric*: the relative error is below ``depth_max_rel_error`` and the point
+  reprojects into a middle frame within ``consistency_px`` (a feature that slid along
+  an occluding edge, or an LK mismatch, does not): a 3-D point. Within
+  ``obstacle_band_m`` of the camera's height it is an obstacle, placed one sigma nearer
+  than measured.
+- *far*: too little parallax for a depth, but not none: the feature is at least
+  ``|b x d_1| / (alpha + 2 sqrt(2) sigma)`` away (two sigmas), so the ray to it is free at
+  least that far. Near the focus of expansion that bound is short: what lies dead ahead
+  becomes known as the vehicle closes in, and no sooner.
+- *inconsistent*: rays that diverge by more than the noise explains (a moving thing,
+  a mismatch), a point behind a camera, or a failed reprojection: it says nothing.
+
+A sector's view is free only as far as its features say: no features, nothing known.
+
+All numpy; poses are passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from foam_common.frames import FLU_FROM_CAMERA, Pose
+from foam_common.sectors import polar_bearings_rad, polar_bin
+
+MIN_BASELINE_M = 0.02  # below this the frames are one viewpoint: nothing is measured
+
+
+@dataclass(frozen=True)
+class DepthSettings:
+    focal_px: float
+    cx_px: float
+    cy_px: float
+    noise_px: float
+    max_rel_error: float
+    consistency_px: float
+    obstacle_band_m: float
+    seen_below_rad: float
+    seen_above_rad: float
+
+
+@dataclass(frozen=True)
+class FeatureDepth:
+    """Per feature (N,): what its parallax said."""
+
+    metric: np.ndarray  # bool: a 3-D point
+    consistent: np.ndarray  # bool: metric or far (inconsistent ones say nothing)
+    obstacle: np.ndarray  # bool: metric and within the obstacle band
+    bearing_rad: np.ndarray  # horizontal bearing from the nose at the current frame (FLU)
+    elevation_rad: np.ndarray  # of the ray above the horizon
+    range_m: np.ndarray  # measured range along the ray (metric ones; +inf otherwise)
+    lower_bound_m: np.ndarray  # the range the ray is free to at least (0: none)
+    height_m: np.ndarray  # above the camera (metric ones; NaN otherwise)
+    rel_error: np.ndarray
+    point_enu_m: np.ndarray  # (N, 3) metric ones' world point (NaN otherwise)
+
+
+def camera_matrix_enu(pose: Pose) -> np.ndarray:
+    """Camera (x right, y down, z forward) vectors to ENU."""
+    return pose.enu_from_flu() @ FLU_FROM_CAMERA
+
+
+def rays_enu(px: np.ndarray, s: DepthSettings, r_wc: np.ndarray) -> np.ndarray:
+    """Unit viewing rays in the world of pixels (N, 2); ``r_wc`` (3, 3) or (N, 3, 3)."""
+    ray = np.stack([(px[:, 0] - s.cx_px) / s.focal_px, (px[:, 1] - s.cy_px) / s.focal_px,
+                    np.ones(len(px))], axis=1)
+    d = ray @ r_wc.T if r_wc.ndim == 2 else np.einsum("nij,nj->ni", r_wc, ray)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
+                   now: Pose, r_old: np.ndarray, c_old: np.ndarray, r_mid: np.ndarray,
+                   c_mid: np.ndarray, s: DepthSettings) -> FeatureDepth:
+    """Triangulate features (N,) seen at ``old_px`` from cameras ``r_old`` (N, 3, 3,
+    :func:`camera_matrix_enu`) at ``c_old`` (N, 3) and at ``now_px`` from ``now``; the
+    same features in a frame between (``mid_px`` from ``r_mid``, ``c_mid``) check it."""
+    r_now = camera_matrix_enu(now)
+    d1 = rays_enu(now_px, s, r_now)
+    d0 = rays_enu(old_px, s, r_old)
+    c1 = now.position_enu_m
+    b = c_old - c1  # the old camera seen from the new one
+    # closest points of the rays c1 + l1 d1 and c_old + l0 d0 (unit d: det = sin^2 alpha)
+    cos_a = np.clip(np.einsum("ni,ni->n", d0, d1), -1.0, 1.0)
+    det = np.maximum(1.0 - cos_a * cos_a, 1e-12)
+    bd1 = np.einsum("ni,ni->n", b, d1)
+    bd0 = np.einsum("ni,ni->n", b, d0)
+    l1 = (bd1 - cos_a * bd0) / det
+    l0 = (cos_a * bd1 - bd0) / det
+    alpha = np.arccos(cos_a)
+    b_perp = np.linalg.norm(np.cross(b, d1), axis=1)
+    sigma = s.noise_px / s.focal_px
+    moved = b_perp > MIN_BASELINE_M
+    converging = (l1 > 0) & (l0 > 0)
+    signed = np.where(converging, alpha, -alpha)
+    rel = np.where(moved & (alpha > 0), math.sqrt(2) * sigma / np.maximum(alpha, 1e-12),
+                   np.inf)
+    consistent = moved & (signed > -2 * math.sqrt(2) * sigma)
+    metric = consistent & converging & (rel <= s.max_rel_error)
+    if metric.any():
+        x = c1 + l1[:, None] * d1
+        pc = np.einsum("nji,nj->ni", r_mid, x - c_mid)  # world -> mid camera (R^T)
+        ahead = pc[:, 2] > 1e-3
+        z = np.where(ahead, pc[:, 2], 1.0)
+        u = s.cx_px + s.focal_px * pc[:, 0] / z
+        v = s.cy_px + s.focal_px * pc[:, 1] / z
+        err = np.hypot(u - mid_px[:, 0], v - mid_px[:, 1])
+        bad = metric & (~ahead | (err > s.consistency_px))
+        metric &= ~bad
+        consistent &= ~bad
+    lower = np.where(consistent, b_perp / (np.maximum(signed, 0.0) + 2 * math.sqrt(2) * sigma),
+                     0.0)
+    rng = np.where(metric, l1, np.inf)
+    height = np.where(metric, l1 * d1[:, 2], np.nan)
+    lower = np.where(metric, np.minimum(lower, l1), lower)
+    bearing = np.arctan2(d1[:, 1], d1[:, 0]) - now.yaw_rad
+    bearing = (bearing + np.pi) % (2 * np.pi) - np.pi
+    elevation = np.arcsin(np.clip(d1[:, 2], -1.0, 1.0))
+    obstacle = metric & (np.abs(np.nan_to_num(height, nan=np.inf)) <= s.obstacle_band_m)
+    point = np.where(metric[:, None], c1 + np.where(metric, l1, 0.0)[:, None] * d1, np.nan)
+    return FeatureDepth(metric, consistent, obstacle, bearing, elevation, rng, lower, height,
+                        rel, point)
+
+
+def polar_profile(fd: FeatureDepth, s: DepthSettings, bins: int, hfov_rad: float,
+                  spread_bins: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """(nearest obstacle, free view) per bearing bin all round, as the lidar's profile.
+
+    Obstacles: the metric features in the band, horizontally, one sigma nearer than
+    measured. The view: per bin the longest horizontal lower bound of a ray near the
+    horizon, spread over ``spread_bins`` either side (corners lie a few degrees apart) but
+    never past the nearest obstacle; bins outside the field of view saw nothing (0)."""
+    near = np.full(bins, np.inf, np.float32)
+    seen = np.zeros(bins, np.float32)
+    if len(fd.metric) == 0:
+        return near, seen
+    cos_e = np.cos(fd.elevation_rad)
+    b = polar_bin(fd.bearing_rad, bins)
+    obs = fd.obstacle
+    if obs.any():
+        r = fd.range_m[obs] * cos_e[obs] * np.maximum(1.0 - fd.rel_error[obs], 0.0)
+        np.minimum.at(near, b[obs], r.astype(np.float32))
+    band = fd.consistent & (fd.elevation_rad >= -s.seen_below_rad) & \
+        (fd.elevation_rad <= s.seen_above_rad)
+    if band.any():
+        np.maximum.at(seen, b[band], (fd.lower_bound_m[band] * cos_e[band]).astype(np.float32))
+    if spread_bins:
+        spread = seen.copy()
+        for k in range(1, spread_bins + 1):
+            np.maximum(spread, np.roll(seen, k), out=spread)
+            np.maximum(spread, np.roll(seen, -k), out=spread)
+        seen = spread
+    view = np.abs(polar_bearings_rad(bins)) <= hfov_rad / 2
+    seen = np.where(view, np.minimum(seen, near), 0.0).astype(np.float32)
+    return near, seen

@@ -1,0 +1,56 @@
+"""The pose at a sensor's stamp and the frame conventions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from foam_common.frames import FLU_FROM_CAMERA, enu_from_flu, pose_at
+from foam_common.messages import VehicleState
+
+
+def st(stamp_ms: float, pitch_deg: float = 0.0, x: float = 0.0, vx: float = 0.0,
+       yaw: float = 0.0, yaw_rate: float = 0.0) -> VehicleState:
+    return VehicleState(int(stamp_ms * 1_000_000), 1, (x, 0.0, 2.0), (vx, 0.0, 0.0), 0.0,
+                        math.radians(pitch_deg), yaw, yaw_rate, True, "X")
+
+
+def test_the_attitude_is_run_ahead_to_the_stamp():
+    # pitching down at 150 deg/s: the newest state is 33 ms older than the scan
+    pose = pose_at((st(0, 10.0), st(33, 15.0)), 66_000_000)
+    assert math.degrees(pose.pitch_rad) == pytest.approx(20.0, abs=0.01)
+    # a stale state is not run far ahead: at most 0.1 s
+    pose = pose_at((st(0, 10.0), st(33, 15.0)), 1_000_000_000)
+    assert math.degrees(pose.pitch_rad) == pytest.approx(15.0 + 5.0 / 0.033 * 0.1, abs=0.01)
+    # one state: taken as it is
+    assert math.degrees(pose_at((st(33, 15.0),), 66_000_000).pitch_rad) == pytest.approx(15.0)
+
+
+def test_position_and_yaw_run_ahead_with_velocity_and_yaw_rate():
+    pose = pose_at((st(0, x=1.0, vx=6.0, yaw=0.2, yaw_rate=1.5),), 50_000_000)
+    assert pose.position_enu_m[0] == pytest.approx(1.0 + 6.0 * 0.05)
+    assert pose.yaw_rad == pytest.approx(0.2 + 1.5 * 0.05)
+
+
+def test_positive_pitch_puts_the_nose_down_and_the_camera_looks_along_the_nose():
+    r = enu_from_flu(0.0, math.radians(30), math.radians(90))
+    nose = r @ np.array([1.0, 0.0, 0.0])
+    assert nose[2] < 0 and nose[1] > 0.8  # yawed to north, pitched down
+    optical_axis = r @ FLU_FROM_CAMERA @ np.array([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(optical_axis, nose)
+    # image right is the body's right (-y), image down the body's down (-z)
+    np.testing.assert_allclose(FLU_FROM_CAMERA @ [1.0, 0, 0], [0, -1.0, 0])
+    np.testing.assert_allclose(FLU_FROM_CAMERA @ [0, 1.0, 0], [0, 0, -1.0])
+    assert np.allclose(r @ r.T, np.eye(3))
+
+
+def test_the_rotation_is_the_sims():
+    import pybullet as pb
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        roll, pitch, yaw = rng.uniform(-1.2, 1.2, 3)
+        sim = np.array(pb.getMatrixFromQuaternion(pb.getQuaternionFromEuler([roll, pitch, yaw])))
+        np.testing.assert_allclose(enu_from_flu(roll, pitch, yaw), sim.reshape(3, 3), atol=1e-9)
