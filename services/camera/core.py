@@ -278,7 +278,7 @@ class CameraCore:
         fd = feature_depths(
             tracks[:, -1], tracks[rows, n_hist - 1 - age], tracks[rows, n_hist - 1 - mid_age],
             now, cam_r[last - age], cam_c[last - age], cam_r[last - mid_age],
-            cam_c[last - mid_age], s)
+            cam_c[last - mid_age], s, old_group=age, mid_group=mid_age)
         # an obstacle only once successive estimates agree
         idx = self._live[use]
         jump = np.linalg.norm(fd.point_enu_m - self._point[idx], axis=1)  # NaN: no pair

@@ -44,6 +44,8 @@ from foam_common.frames import FLU_FROM_CAMERA, Pose
 from foam_common.sectors import polar_bearings_rad, polar_bin
 
 MIN_BASELINE_M = 0.02  # below this the frames are one viewpoint: nothing is measured
+ROTATION_PRIOR_RAD = math.radians(2.0)  # how far the attitude's rotation may be off
+MIN_FEATURES_FOR_ROTATION = 12  # fewer: keep the attitude's rotation
 
 
 @dataclass(frozen=True)
@@ -88,17 +90,62 @@ def rays_enu(px: np.ndarray, s: DepthSettings, r_wc: np.ndarray) -> np.ndarray:
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
+def refine_rotation(d1: np.ndarray, d0: np.ndarray, b: np.ndarray,
+                    prior_rad: float = ROTATION_PRIOR_RAD) -> np.ndarray:
+    """The small rotation ``w`` (rad, world axes) that, applied to the old rays ``d0``,
+    best makes every feature's two rays and the baseline ``b`` coplanar (the epipolar
+    constraint with the translation known): ``b . (d1 x (d0 + w x d0)) = 0``, linear in
+    ``w``. A static scene's hundreds of features pin the rotation far better than a
+    state 33 ms old extrapolated to the frame (1-3 deg off in hard manoeuvres, as much as
+    the parallax itself); a prior of ``prior_rad`` keeps it near the attitude's, and two
+    reweighting passes drop features that do not fit (a mismatch, a moving thing)."""
+    scale = max(float(np.linalg.norm(b, axis=1).mean()), 1e-6) if len(b) else 1.0
+    e0 = np.einsum("ni,ni->n", b, np.cross(d1, d0)) / scale
+    g = (np.einsum("ni,ni->n", d1, d0)[:, None] * b -
+         np.einsum("ni,ni->n", b, d0)[:, None] * d1) / scale
+    w = np.zeros(3)
+    weight = np.ones(len(e0))
+    for _ in range(3):
+        a = (g * weight[:, None]).T @ g + np.eye(3) / prior_rad ** 2 * 1e-4
+        w = np.linalg.solve(a, -(g * weight[:, None]).T @ e0)
+        r = np.abs(e0 + g @ w)
+        mad = float(np.median(r)) + 1e-9
+        weight = (r <= 3.0 * 1.4826 * mad).astype(float)
+    return w
+
+
+def _rotate_rays(d: np.ndarray, group: np.ndarray, d_ref: np.ndarray, b: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Correct each group's (one old frame's) rays by its :func:`refine_rotation`; the
+    corrected rays and each feature's correction ``w`` (N, 3)."""
+    out, w_all = d.copy(), np.zeros_like(d)
+    for k in np.unique(group):
+        sel = group == k
+        if sel.sum() < MIN_FEATURES_FOR_ROTATION:
+            continue
+        w = refine_rotation(d_ref[sel], d[sel], b[sel])
+        rotated = d[sel] + np.cross(w, d[sel])
+        out[sel] = rotated / np.linalg.norm(rotated, axis=1, keepdims=True)
+        w_all[sel] = w
+    return out, w_all
+
+
 def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
                    now: Pose, r_old: np.ndarray, c_old: np.ndarray, r_mid: np.ndarray,
-                   c_mid: np.ndarray, s: DepthSettings) -> FeatureDepth:
+                   c_mid: np.ndarray, s: DepthSettings, old_group: np.ndarray | None = None,
+                   mid_group: np.ndarray | None = None) -> FeatureDepth:
     """Triangulate features (N,) seen at ``old_px`` from cameras ``r_old`` (N, 3, 3,
     :func:`camera_matrix_enu`) at ``c_old`` (N, 3) and at ``now_px`` from ``now``; the
-    same features in a frame between (``mid_px`` from ``r_mid``, ``c_mid``) check it."""
+    same features in a frame between (``mid_px`` from ``r_mid``, ``c_mid``) check it.
+    ``old_group``/``mid_group``: which frame each feature's old/mid view is from; given,
+    each frame's rotation is refined from the features (:func:`refine_rotation`)."""
     r_now = camera_matrix_enu(now)
     d1 = rays_enu(now_px, s, r_now)
     d0 = rays_enu(old_px, s, r_old)
     c1 = now.position_enu_m
     b = c_old - c1  # the old camera seen from the new one
+    if old_group is not None:
+        d0, _ = _rotate_rays(d0, old_group, d1, b)
     # closest points of the rays c1 + l1 d1 and c_old + l0 d0 (unit d: det = sin^2 alpha)
     cos_a = np.clip(np.einsum("ni,ni->n", d0, d1), -1.0, 1.0)
     det = np.maximum(1.0 - cos_a * cos_a, 1e-12)
@@ -118,7 +165,12 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
     metric = consistent & converging & (rel <= s.max_rel_error)
     if metric.any():
         x = c1 + l1[:, None] * d1
-        pc = np.einsum("nji,nj->ni", r_mid, x - c_mid)  # world -> mid camera (R^T)
+        rel_mid = x - c_mid
+        if mid_group is not None:  # the mid frame's rotation, refined the same way: its
+            # true camera is (I + [w]x) R_mid, so a point is seen as R_mid^T (I - [w]x) p
+            _, w_mid = _rotate_rays(rays_enu(mid_px, s, r_mid), mid_group, d1, c_mid - c1)
+            rel_mid = rel_mid - np.cross(w_mid, rel_mid)
+        pc = np.einsum("nji,nj->ni", r_mid, rel_mid)  # world -> mid camera (R^T)
         ahead = pc[:, 2] > 1e-3
         z = np.where(ahead, pc[:, 2], 1.0)
         u = s.cx_px + s.focal_px * pc[:, 0] / z
@@ -172,3 +224,4 @@ def polar_profile(fd: FeatureDepth, s: DepthSettings, bins: int, hfov_rad: float
     view = np.abs(polar_bearings_rad(bins)) <= hfov_rad / 2
     seen = np.where(view, np.minimum(seen, near), 0.0).astype(np.float32)
     return near, seen
+
