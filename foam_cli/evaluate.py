@@ -76,6 +76,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
                         "services as processes over an embedded router, per episode")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--camera", default=None, help="camera resolution, e.g. 320x240")
+    p.add_argument("--fault", default="", metavar="KIND@Ts[,...]",
+                   help="sensor faults in every episode: lidar-loss, camera-loss or "
+                        "camera-freeze at a time, e.g. lidar-loss@3s")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
     p.add_argument("--out", required=True, help="output folder (resumes if it exists)")
 
@@ -89,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
         overrides = list(args.set)
         if args.camera:
             overrides.append(f"sim.camera_resolution={args.camera}")
+        if args.fault:
+            overrides.append(f"sim.faults={args.fault}")
         from foam_common.config import load_config
 
         load_config(overrides=overrides, env={})  # refuse a bad --set before running

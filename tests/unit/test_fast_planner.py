@@ -278,3 +278,47 @@ def test_the_wavefront_leads_out_of_a_u_open_away_from_the_goal():
 
 def wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def camera_profile(trunks, stamp=T0, seen_m=30.0) -> SectorOccupancy:
+    """A metric camera's profile: obstacles where it saw them, its view free to ``seen_m``
+    inside the field of view and unknown (0) outside."""
+    b = -math.pi + (np.arange(BINS) + 0.5) * (2 * math.pi / BINS)
+    seen = np.where(np.abs(b) <= FOV / 2, seen_m, 0.0).astype(np.float32)
+    return SectorOccupancy(stamp, 1, "camera", FOV, (0.0,) * M, (False,) * M, (0,) * M, INF9,
+                           INF9, polar_range_m=polar_scan(trunks), polar_seen_m=seen)
+
+
+def fused_planner(*overrides: str) -> PlannerCore:
+    cfg = load_config(overrides=["planner.w_camera=0.5", "planner.w_lidar=0.5", *overrides],
+                      env={})
+    p = PlannerCore(cfg.planner, M, FOV)
+    p.set_goal(Goal(T0, 1, (40.0, 0.0, 2.0), 10.0, 1.0, (0.0, 0.0, 2.0)), state())
+    return p
+
+
+def test_what_only_the_camera_sees_blocks_the_way():
+    # GIVEN a branch 6 m ahead on the line that the lidar's plane misses
+    branch = [(6.0, 0.0, 0.3)]
+    lidar_only = fused_planner().step(T0, state(vel=(4.5, 0.0)), None, lidar([]))
+    fused = fused_planner().step(T0, state(vel=(4.5, 0.0)), camera_profile(branch), lidar([]))
+    # THEN the lidar alone flies at it, the fused planner steers off or slows
+    assert abs(lidar_only.command.course_rad) < math.radians(1)
+    assert abs(fused.command.course_rad) >= math.radians(4) or \
+        fused.command.speed_m_s < 4.5 * 0.8
+
+
+def test_the_camera_alone_flies_where_its_view_is_free_and_probes_when_still():
+    p = fused_planner("planner.w_camera=1", "planner.w_lidar=0")
+    # moving, a clear view: on at the goal
+    out = p.step(T0, state(vel=(4.5, 0.0)), camera_profile([]), None)
+    assert out.command.speed_m_s > 1.0
+    assert abs(out.command.course_rad) < math.radians(5)
+    # hovering, nothing known free yet (a still camera has no parallax): a slow probe
+    p = fused_planner("planner.w_camera=1", "planner.w_lidar=0")
+    out = p.step(T0, state(), camera_profile([], seen_m=0.0), None)
+    assert 0 < out.command.speed_m_s <= 0.5
+    # ... but never into a known obstacle
+    p = fused_planner("planner.w_camera=1", "planner.w_lidar=0")
+    out = p.step(T0, state(), camera_profile([(0.8, 0.0, 0.2)], seen_m=0.0), None)
+    assert out.command.speed_m_s == 0.0
