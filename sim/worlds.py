@@ -34,6 +34,7 @@ else:  # pragma: no cover
 
 CLEAR_ZONE_M = 3.0  # no tree within this of the start or the goal
 TRUNK_HEIGHT_M = 8.0
+LIMB_CLEAR_M = 2.0  # no limb this close to the start or the goal
 
 
 @dataclass(frozen=True)
@@ -191,9 +192,14 @@ def forest_limbs(seed: int = 0) -> World:
         above = rng.random() < 0.5
         dz = float(rng.uniform(0.2, 0.32) if above else -rng.uniform(0.1, 0.3))
         yaw = float(rng.uniform(-math.pi, math.pi))
-        limbs.append(Limb(c.x_m + c.radius_m * 0.5 * math.cos(yaw),
-                          c.y_m + c.radius_m * 0.5 * math.sin(yaw), base.altitude_m + dz, yaw,
-                          float(rng.uniform(1.5, 3.0)) + c.radius_m * 0.5))
+        limb = Limb(c.x_m + c.radius_m * 0.5 * math.cos(yaw),
+                    c.y_m + c.radius_m * 0.5 * math.sin(yaw), base.altitude_m + dz, yaw,
+                    float(rng.uniform(1.5, 3.0)) + c.radius_m * 0.5)
+        # the start and the goal stay clear, as in every world
+        if min(limb.distance_m(*base.start_xy_m, base.altitude_m),
+               limb.distance_m(*base.goal_xy_m, base.altitude_m)) < LIMB_CLEAR_M:
+            continue
+        limbs.append(limb)
     return _replace(base, limbs=tuple(limbs), extra={**base.extra, "limbs": len(limbs)})
 
 
