@@ -7,7 +7,7 @@
   naive reference that detects Shi-Tomasi corners on every frame and tracks them back
   three frames with pyramidal LK (the paper's recipe done plainly: three LK calls per
   frame, its own history). Ratio = ours/naive. The paper-mode core (the same recipe with
-  eq. 1) is timed beside them.
+  eq. 1) is timed beside them, and the foam core with poses (eq. 1 and the metric depth).
 - lidar: the lidar core per 1440-beam scan.
 - planner: the planner core per decision (foam, and beside it the sector planner,
   px4-cp and paper), fed a forest's polar scans at 10 Hz and decisions at 30 Hz.
@@ -30,6 +30,7 @@ import numpy as np
 from report import report
 
 from foam_common.config import load_config
+from foam_common.frames import Pose
 from foam_common.messages import Goal, LidarScan, SectorOccupancy, VehicleState
 from services.camera.core import CameraCore
 from services.lidar.core import LidarCore
@@ -83,8 +84,9 @@ class NaiveCamera:
 def bench_camera(frames: list[np.ndarray]) -> dict:
     core = CameraCore(load_config(overrides=["camera.mode=foam"], env={}).camera)
     paper = CameraCore(load_config(overrides=["camera.mode=paper"], env={}).camera)
+    metric = CameraCore(load_config(overrides=["camera.mode=foam"], env={}).camera)
     naive = NaiveCamera()
-    ours_ms, paper_ms, naive_ms = [], [], []
+    ours_ms, paper_ms, naive_ms, metric_ms = [], [], [], []
     for k, f in enumerate(frames):
         t0 = time.perf_counter()
         core.process(f, k * 33_333_333)
@@ -93,14 +95,21 @@ def bench_camera(frames: list[np.ndarray]) -> dict:
         t2 = time.perf_counter()
         paper.process(f, k * 33_333_333)
         t3 = time.perf_counter()
+        # the same with the vehicle's pose (4.5 m/s forward): eq. 1 and the metric depth
+        metric.process(f, k * 33_333_333,
+                       pose=Pose(k * 33_333_333, np.array([0.15 * k, 0.0, 2.0]), 0.0, 0.0, 0.0))
+        t4 = time.perf_counter()
         if k >= 5:  # warm-up: the tracks and the reference's history fill
             ours_ms.append((t1 - t0) * 1e3)
             naive_ms.append((t2 - t1) * 1e3)
             paper_ms.append((t3 - t2) * 1e3)
+            metric_ms.append((t4 - t3) * 1e3)
     ours, ref = statistics.median(ours_ms), statistics.median(naive_ms)
     return {"camera_ms_median": round(ours, 3), "camera_naive_ms_median": round(ref, 3),
             "camera_ratio": round(ours / ref, 3),
-            "camera_paper_ms_median": round(statistics.median(paper_ms), 3)}
+            "camera_paper_ms_median": round(statistics.median(paper_ms), 3),
+            "camera_metric_ms_median": round(statistics.median(metric_ms), 3),
+            "camera_metric_ratio": round(statistics.median(metric_ms) / ref, 3)}
 
 
 def bench_lidar(n: int) -> dict:

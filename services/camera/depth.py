@@ -46,6 +46,10 @@ from foam_common.sectors import polar_bearings_rad, polar_bin
 MIN_BASELINE_M = 0.02  # below this the frames are one viewpoint: nothing is measured
 ROTATION_PRIOR_RAD = math.radians(2.0)  # how far the attitude's rotation may be off
 MIN_FEATURES_FOR_ROTATION = 12  # fewer: keep the attitude's rotation
+LOOM_NEIGHBOUR_PX = 40.0  # looming: pairs with features this near in the image
+LOOM_MIN_SEPARATION_PX = 6.0
+LOOM_MIN_GROWTH_PX = 2.0  # ... whose separation grew at least this much
+LOOM_AGREE = 1.4  # ... and whose ranges agree within this ratio
 
 
 @dataclass(frozen=True)
@@ -130,6 +134,52 @@ def _rotate_rays(d: np.ndarray, group: np.ndarray, d_ref: np.ndarray, b: np.ndar
     return out, w_all
 
 
+def looming_ranges(now_px: np.ndarray, d0: np.ndarray, r_now: np.ndarray, t: np.ndarray,
+                   group: np.ndarray, want: np.ndarray, s: DepthSettings
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Range from the expansion of neighbouring features, where parallax fails.
+
+    At the focus of expansion a feature barely moves, but two features on one object
+    part as the camera closes in: their separation grows as ``Z_0 / Z_1``, so with the
+    camera ``t_z`` nearer along its axis, ``Z_1 = t_z s_0 / (s_1 - s_0)`` whatever the
+    offset from the focus of expansion. The old positions are first turned into the
+    current camera's orientation (``d0``: the rotation-refined old rays), so only the
+    translation's expansion is left. A feature gets the median of its pairs' ranges with
+    neighbours ``LOOM_NEIGHBOUR_PX`` around it from the same old frame, when at least two
+    pairs grew by ``LOOM_MIN_GROWTH_PX`` and agree within ``LOOM_AGREE``: pairs across an
+    occluding edge (a branch against the far trees) disagree and give nothing.
+    Returns (range along the ray, relative error) per feature, +inf where none."""
+    n = len(now_px)
+    out_r, out_rel = np.full(n, np.inf), np.full(n, np.inf)
+    if n < 3 or not want.any():
+        return out_r, out_rel
+    q = d0 @ r_now  # old rays in the current camera frame (R^T d, row-wise)
+    ahead = q[:, 2] > 1e-3
+    z = np.where(ahead, q[:, 2], 1.0)
+    old_px = np.stack([s.cx_px + s.focal_px * q[:, 0] / z, s.cy_px + s.focal_px * q[:, 1] / z],
+                      axis=1)
+    t_z = t @ r_now[:, 2]  # how far each feature's old camera was behind along the axis
+    s1 = np.linalg.norm(now_px[:, None] - now_px[None], axis=2)
+    s0 = np.linalg.norm(old_px[:, None] - old_px[None], axis=2)
+    growth = s1 - s0
+    pair = (s1 >= LOOM_MIN_SEPARATION_PX) & (s1 <= LOOM_NEIGHBOUR_PX) & \
+        (group[:, None] == group[None]) & ahead[:, None] & ahead[None] & \
+        (growth >= LOOM_MIN_GROWTH_PX) & (t_z[:, None] > MIN_BASELINE_M)
+    pair[~want] = False
+    depth = np.where(pair, t_z[:, None] * s0 / np.maximum(growth, 1e-9), np.nan)
+    ray_len = np.hypot(np.hypot((now_px[:, 0] - s.cx_px) / s.focal_px,
+                                (now_px[:, 1] - s.cy_px) / s.focal_px), 1.0)
+    for i in np.flatnonzero(pair.sum(axis=1) >= 2):
+        zs = depth[i][pair[i]]
+        med = float(np.median(zs))
+        if zs.max() > LOOM_AGREE * zs.min():
+            continue
+        g = float(np.median(growth[i][pair[i]]))
+        out_r[i] = med * ray_len[i]
+        out_rel[i] = 2 * s.noise_px / g / math.sqrt(len(zs))
+    return out_r, out_rel
+
+
 def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
                    now: Pose, r_old: np.ndarray, c_old: np.ndarray, r_mid: np.ndarray,
                    c_mid: np.ndarray, s: DepthSettings, old_group: np.ndarray | None = None,
@@ -163,6 +213,13 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
                    np.inf)
     consistent = moved & (signed > -2 * math.sqrt(2) * sigma)
     metric = consistent & converging & (rel <= s.max_rel_error)
+    if old_group is not None:  # near the focus of expansion: the looming of neighbours
+        loom_r, loom_rel = looming_ranges(now_px, d0, r_now, c1 - c_old, old_group,
+                                          consistent & ~metric, s)
+        use = np.isfinite(loom_r) & (loom_rel <= s.max_rel_error)
+        l1 = np.where(use, loom_r, l1)
+        rel = np.where(use, loom_rel, rel)
+        metric = metric | use
     if metric.any():
         x = c1 + l1[:, None] * d1
         rel_mid = x - c_mid

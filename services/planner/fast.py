@@ -257,8 +257,8 @@ class FastPlanner:
         self._poses: deque[tuple[int, float, float, float]] = deque()
         self._field: DistanceField | None = None
         self._last_stamp: dict[str, int] = {}  # per sensor, its newest profile's stamp
-        # the last scans: (stamp, returns in the world, origin, yaw, how far each bin saw
-        # free space)
+        # the last scans (either sensor's): (stamp, returns in the world, origin, yaw, how
+        # far each bin saw free space)
         self._scans: deque[tuple[int, np.ndarray, np.ndarray, float, np.ndarray]] = deque()
         self._prev_course: float | None = None
         self._last_cmd: np.ndarray | None = None  # None: the vehicle keeps its velocity
@@ -442,12 +442,12 @@ class FastPlanner:
         return bool(field.at(pts).min() >= self.radius + self.cfg.safety_margin_m)
 
     def _seen_by_a_scan(self, traj: np.ndarray) -> np.ndarray:
-        """Per trajectory: every point lies where one of the remembered scans saw free
-        space -- in front of the bin's nearest return, and short of where a tilted beam
-        met the ground. What a trunk hides is not known to be free: in a dense forest a
-        trunk that a nearer one hid appears inside the stopping distance, and a stop
-        planned through the hidden space is no stop at all (seen: forest-dense seed 1007
-        at 10 m/s, pitched 30 deg accelerating, before this check)."""
+        """Per trajectory: every point lies where one of the remembered scans (either
+        sensor's) saw free space -- in front of the bin's nearest return, and short of
+        where a tilted beam met the ground. What a trunk hides is not known to be free: in
+        a dense forest a trunk that a nearer one hid appears inside the stopping distance,
+        and a stop planned through the hidden space is no stop at all (seen: forest-dense
+        seed 1007 at 10 m/s, pitched 30 deg accelerating, before this check)."""
         visible = np.zeros(traj.shape[:2], bool)
         for _, _, origin, yaw0, limit in reversed(self._scans):  # the newest first
             todo = ~visible

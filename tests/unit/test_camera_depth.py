@@ -131,3 +131,19 @@ def test_the_core_publishes_a_profile_with_poses_and_eq1_alone_without():
     assert a.occupancy == b.occupancy  # eq. 1 is untouched by the depth
     assert metric.process(frame, 11 * 33_333_333) is None  # the same frame again: frozen
     assert metric.frozen_frames == 1
+
+
+def test_a_patch_at_the_focus_of_expansion_is_ranged_by_its_looming():
+    # GIVEN a textured patch 0.6 m across dead ahead at 6 m, the camera 1.2 m nearer now
+    rng = np.random.default_rng(4)
+    pts = np.stack([np.full(40, 16.0), rng.uniform(-0.3, 0.3, 40),
+                    2.0 + rng.uniform(-0.3, 0.3, 40)], axis=1)
+    px, now, r_old, c_old, r_mid, c_mid = flight(pts, 10.0, 1.2)
+    plain = feature_depths(px[0], px[1], px[2], now, r_old, c_old, r_mid, c_mid, S)
+    group = np.zeros(len(pts), np.int64)
+    loom = feature_depths(px[0], px[1], px[2], now, r_old, c_old, r_mid, c_mid, S,
+                          old_group=group, mid_group=group)
+    true = np.linalg.norm(pts - now.position_enu_m, axis=1)
+    # THEN parallax alone ranges few of them, the looming most, to a few per cent
+    assert loom.metric.sum() > plain.metric.sum() + 10
+    np.testing.assert_allclose(loom.range_m[loom.metric], true[loom.metric], rtol=0.05)
