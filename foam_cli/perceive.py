@@ -2,7 +2,11 @@
 
 This is how a user tunes the camera on their own footage: it writes per-frame
 occupancy, unknown flags and feature counts as JSON, and a picture of occupancy per
-sector over time.
+sector over time. With ``--speed`` (footage from a camera moving straight ahead, level,
+at that speed) the metric depth runs too: per sector the nearest obstacle, the free
+distance and the depth confidence, and ``--plot`` also draws them over the last frame
+(``OUT_depth.png``: features coloured by range, the sector edges, each sector's
+free distance).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from foam_common.config import load_config
+from foam_common.frames import Pose
 from services.camera.core import CameraCore
 from services.camera.sources import FileSource, SourceError
 
@@ -32,6 +37,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hfov-deg", type=float, default=90.0, help="the camera's horizontal FOV")
     p.add_argument("--json", dest="json_out", metavar="OUT", help="write the results here")
     p.add_argument("--plot", metavar="OUT.png", help="write occupancy over time here")
+    p.add_argument("--speed", type=float, default=None, metavar="M/S",
+                   help="the camera moved straight ahead, level, at this speed: run the "
+                        "metric depth (foam mode) with that motion")
     p.add_argument("--set", action="append", default=[], metavar="camera.FIELD=VALUE")
 
 
@@ -44,13 +52,28 @@ def run(args: argparse.Namespace) -> int:
         source = FileSource(args.source, args.fps, args.rotate)
     except SourceError as exc:
         raise SystemExit(f"foam perceive: {exc}") from None
+    if args.speed is not None and (args.mode != "foam" or args.speed <= 0):
+        raise SystemExit("foam perceive: --speed needs --mode foam and a speed > 0 m/s")
     core = CameraCore(cfg.camera)
     frames = []
+    last = None
     for frame in source.frames():
-        occ = core.process(frame.gray, frame.stamp_ns)
-        frames.append({"index": frame.index, "stamp_ns": frame.stamp_ns,
-                       "occupancy": list(occ.occupancy), "unknown": list(occ.unknown),
-                       "features": list(occ.feature_count)})
+        pose = None
+        if args.speed is not None:  # straight, level, along the optical axis (+x, ENU)
+            pose = Pose(frame.stamp_ns, np.array([args.speed * frame.stamp_ns / 1e9, 0.0, 0.0]),
+                        0.0, 0.0, 0.0)
+        occ = core.process(frame.gray, frame.stamp_ns, pose=pose)
+        if occ is None:  # the same frame twice
+            continue
+        row = {"index": frame.index, "stamp_ns": frame.stamp_ns,
+               "occupancy": list(occ.occupancy), "unknown": list(occ.unknown),
+               "features": list(occ.feature_count)}
+        if occ.depth_confidence is not None:
+            row.update(nearest_range_m=[_finite(x) for x in occ.nearest_range_m],
+                       free_distance_m=[_finite(x) for x in occ.free_distance_m],
+                       depth_confidence=list(occ.depth_confidence))
+        frames.append(row)
+        last = (frame.gray, core.last_depth, occ)
     if not frames:
         raise SystemExit(f"foam perceive: {args.source} gave no frames")
     result = {"frames": frames, "sectors": cfg.camera.sectors, "mode": cfg.camera.mode,
@@ -59,10 +82,56 @@ def run(args: argparse.Namespace) -> int:
         Path(args.json_out).write_text(json.dumps(result))
     if args.plot:
         plot_occupancy(result, args.plot)
+        if args.speed is not None and last is not None and last[1] is not None:
+            plot_depth(last, cfg.camera.hfov_deg, str(Path(args.plot).with_suffix("")) +
+                       "_depth.png")
     occ = np.array([f["occupancy"] for f in frames])
     print(f"{len(frames)} frames, {cfg.camera.sectors} sectors ({cfg.camera.mode} mode); "
           f"mean occupancy per sector: {np.round(occ.mean(axis=0), 3).tolist()}")
     return 0
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def plot_depth(last: tuple, hfov_deg: float, out: str) -> None:
+    """The last frame with its metric features coloured by range, the sector edges and each
+    sector's free distance (``inf``: nothing seen in its corridor)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from foam_common.sectors import column_of_bearing, edge_bearings_rad
+
+    gray, fd, occ = last
+    h, w = gray.shape
+    fig, ax = plt.subplots(figsize=(8, 8 * h / w))
+    ax.imshow(gray, cmap="gray", vmin=0, vmax=255)
+    hfov = np.radians(hfov_deg)
+    for b in edge_bearings_rad(occ.sectors, hfov):
+        ax.axvline(float(column_of_bearing(b, w, hfov)), color="yellow", lw=0.6, alpha=0.7)
+    f = (w / 2) / np.tan(hfov / 2)
+    # the features' pixels from their bearing and elevation (the camera looked along +x)
+    u = (w - 1) / 2 - f * np.tan(fd.bearing_rad)
+    v = (h - 1) / 2 - f * np.tan(fd.elevation_rad) / np.cos(fd.bearing_rad)
+    m = fd.metric
+    sc = ax.scatter(u[m], v[m], c=np.minimum(fd.range_m[m], 20), cmap="turbo_r", s=14,
+                    vmin=0, vmax=20)
+    ax.scatter(u[~m & fd.consistent], v[~m & fd.consistent], s=6, facecolors="none",
+               edgecolors="white", lw=0.5)
+    centres = hfov / 2 - (np.arange(occ.sectors) + 0.5) * hfov / occ.sectors
+    for i, b in enumerate(centres):
+        d = occ.free_distance_m[i]
+        ax.text(float(column_of_bearing(b, w, hfov)), h * 0.06,
+                "inf" if not np.isfinite(d) else f"{d:.1f}", color="white", ha="center",
+                fontsize=8, bbox=dict(facecolor="black", alpha=0.5, lw=0))
+    fig.colorbar(sc, ax=ax, label="range [m] (open: lower bound only)", fraction=0.03)
+    ax.set_title("metric camera: free distance per sector [m], features by range")
+    ax.set_axis_off()
+    fig.savefig(out, dpi=110, bbox_inches="tight")
+    plt.close(fig)
 
 
 def plot_occupancy(result: dict, out: str) -> None:
