@@ -50,6 +50,7 @@ LOOM_NEIGHBOUR_PX = 40.0  # looming: pairs with features this near in the image
 LOOM_MIN_SEPARATION_PX = 6.0
 LOOM_MIN_GROWTH_PX = 2.0  # ... whose separation grew at least this much
 LOOM_AGREE = 1.4  # ... and whose ranges agree within this ratio
+LOOM_CONE_COS = math.cos(math.radians(15.0))  # only this near the motion: parallax fails
 
 
 @dataclass(frozen=True)
@@ -151,8 +152,39 @@ def looming_ranges(now_px: np.ndarray, d0: np.ndarray, r_now: np.ndarray, t: np.
     Returns (range along the ray, relative error) per feature, +inf where none."""
     n = len(now_px)
     out_r, out_rel = np.full(n, np.inf), np.full(n, np.inf)
-    if n < 3 or not want.any():
+    rows = np.flatnonzero(want)
+    if n < 3 or not len(rows):
         return out_r, out_rel
+    q = d0 @ r_now  # old rays in the current camera frame (R^T d, row-wise)
+    ahead = q[:, 2] > 1e-3
+    z = np.where(ahead, q[:, 2], 1.0)
+    old_px = np.stack([s.cx_px + s.focal_px * q[:, 0] / z, s.cy_px + s.focal_px * q[:, 1] / z],
+                      axis=1)
+    t_z = t @ r_now[:, 2]  # how far each feature's old camera was behind along the axis
+    # only the wanted features' rows: (W, N)
+    s1 = np.linalg.norm(now_px[rows, None] - now_px[None], axis=2)
+    s0 = np.linalg.norm(old_px[rows, None] - old_px[None], axis=2)
+    growth = s1 - s0
+    pair = (s1 >= LOOM_MIN_SEPARATION_PX) & (s1 <= LOOM_NEIGHBOUR_PX) & \
+        (group[rows, None] == group[None]) & ahead[rows, None] & ahead[None] & \
+        (growth >= LOOM_MIN_GROWTH_PX) & (t_z[rows, None] > MIN_BASELINE_M)
+    count = pair.sum(axis=1)
+    enough = count >= 2
+    if not enough.any():
+        return out_r, out_rel
+    pair, growth, s0, rows, count = pair[enough], growth[enough], s0[enough], rows[enough], \
+        count[enough]
+    depth = np.sort(np.where(pair, t_z[rows, None] * s0 / np.maximum(growth, 1e-9), np.inf),
+                    axis=1)  # each row's pairs first, ascending
+    k = np.arange(len(rows))
+    med = depth[k, (count - 1) // 2]
+    agree = depth[k, count - 1] <= LOOM_AGREE * depth[k, 0]
+    g = np.sort(np.where(pair, growth, np.inf), axis=1)[k, (count - 1) // 2]
+    ray_len = np.hypot(np.hypot((now_px[rows, 0] - s.cx_px) / s.focal_px,
+                                (now_px[rows, 1] - s.cy_px) / s.focal_px), 1.0)
+    out_r[rows] = np.where(agree, med * ray_len, np.inf)
+    out_rel[rows] = np.where(agree, 2 * s.noise_px / g / np.sqrt(count), np.inf)
+    return out_r, out_rel
     q = d0 @ r_now  # old rays in the current camera frame (R^T d, row-wise)
     ahead = q[:, 2] > 1e-3
     z = np.where(ahead, q[:, 2], 1.0)
@@ -214,8 +246,10 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
     consistent = moved & (signed > -2 * math.sqrt(2) * sigma)
     metric = consistent & converging & (rel <= s.max_rel_error)
     if old_group is not None:  # near the focus of expansion: the looming of neighbours
+        motion = -b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-9)
+        cone = np.einsum("ni,ni->n", motion, d1) >= LOOM_CONE_COS
         loom_r, loom_rel = looming_ranges(now_px, d0, r_now, c1 - c_old, old_group,
-                                          consistent & ~metric, s)
+                                          consistent & ~metric & cone, s)
         use = np.isfinite(loom_r) & (loom_rel <= s.max_rel_error)
         l1 = np.where(use, loom_r, l1)
         rel = np.where(use, loom_rel, rel)
