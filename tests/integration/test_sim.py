@@ -284,3 +284,32 @@ def test_a_textureless_pole_gives_no_corners_on_its_face():
     plain, textured = corners_on_pole(True), corners_on_pole(False)
     assert plain <= 2
     assert textured >= 5
+
+
+def test_the_lidar_sees_through_glass_and_past_a_limb_the_vehicle_would_hit():
+    from sim.worlds import Box, Limb
+
+    # GIVEN a glass pane 5 m ahead with a brick wall 9 m ahead behind it, and a branch 3 m
+    # ahead, 0.25 m above the vehicle's centre, crossing the line
+    world = World("blind", 0, (0.0, 0.0), 0.0, (100.0, 0.0), 2.0,
+                  boxes=(Box(5.0, 0.0, 0.06, 4.0, 3.0, 0.0, "glass", lidar_transparent=True),
+                         Box(9.0, 0.0, 0.3, 4.0, 3.0)),
+                  limbs=(Limb(3.0, 2.0, 2.25, -math.pi / 2, 4.0),))
+    ep = Episode(world, sim_cfg())
+    try:
+        _, scan = ep.sensors()
+        ahead = round((0.0 - scan.angle_min_rad) / scan.angle_increment_rad)
+        # THEN the beam ahead passes the limb and the pane and returns from the wall
+        assert scan.ranges_m[ahead] == pytest.approx(9.0 - 0.15, abs=0.05)
+        # ... while the branch is inside the vehicle's reach at flight height
+        assert world.clearance_m(3.0, 0.0, 2.0) < ep.params.radius_m
+        # ... and the camera sees the pane (its markings are corners)
+        image, _ = ep.sensors()
+        ep.advance()
+        image, _ = ep.sensors()
+        assert image is not None
+        gray = image.to_array()
+        corners = cv2.goodFeaturesToTrack(gray, 300, 0.01, 5)
+        assert corners is not None and len(corners) > 30
+    finally:
+        ep.close()
