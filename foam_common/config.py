@@ -201,6 +201,10 @@ class PlannerConfig:
     lidar_timeout_s: float = opt(0.4, "lidar occupancy older than this is stale", lo=0.01,
                                  hi=60.0)
     state_timeout_s: float = opt(0.3, "vehicle state older than this is stale", lo=0.01, hi=60.0)
+    camera_confirms: bool = opt(False, "foam planner with camera and lidar: inside the "
+                                "camera's view a place is free only when the camera saw it free "
+                                "too (the lidar's plane misses what hangs above or below it, and "
+                                "its beam passes through glass)")
     lidar_only_speed_m_s: float = opt(3.0, "speed cap with the camera lost", lo=0.0, hi=30.0)
     camera_only_speed_m_s: float = opt(1.5, "speed cap with the lidar lost", lo=0.0, hi=30.0)
 
@@ -310,6 +314,7 @@ PLANNER_PRESETS: dict[str, tuple[str, ...]] = {
     "foam": FOAM,
     "lidar-only": (*FOAM, "planner.w_camera=0", "planner.w_lidar=1"),
     "camera-only": (*FOAM, "planner.w_camera=1", "planner.w_lidar=0"),
+    "foam-camera-confirms": (*FOAM, "planner.camera_confirms=true"),
     "straight": ("planner.mode=straight",),
     "foam-sector": (*FOAM, "planner.mode=sector"),
     "foam-sweep": (*FOAM, "planner.mode=sector", "planner.turn_sweep=true"),

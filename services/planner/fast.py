@@ -258,8 +258,9 @@ class FastPlanner:
         self._field: DistanceField | None = None
         self._last_stamp: dict[str, int] = {}  # per sensor, its newest profile's stamp
         # the last scans (either sensor's): (stamp, returns in the world, origin, yaw, how
-        # far each bin saw free space)
-        self._scans: deque[tuple[int, np.ndarray, np.ndarray, float, np.ndarray]] = deque()
+        # far each bin saw free space, sensor)
+        self._scans: deque[tuple[int, np.ndarray, np.ndarray, float, np.ndarray, str]] = \
+            deque()
         self._prev_course: float | None = None
         self._last_cmd: np.ndarray | None = None  # None: the vehicle keeps its velocity
         self._progress: deque[tuple[int, float]] = deque()
@@ -317,7 +318,8 @@ class FastPlanner:
         i = len(self._scans)
         while i and self._scans[i - 1][0] > profile.stamp_ns:
             i -= 1
-        self._scans.insert(i, (profile.stamp_ns, pts, origin, yaw, np.minimum(seen, r)))
+        self._scans.insert(i, (profile.stamp_ns, pts, origin, yaw, np.minimum(seen, r),
+                              profile.source))
 
     # ------------------------------------------------------------ one decision
 
@@ -355,7 +357,7 @@ class FastPlanner:
             clear, ok = np.zeros(len(cc)), np.zeros(len(cc), bool)
             free_along = np.zeros(len(courses))
         else:  # an empty field still has its sight limits (a lidar that sees the ground)
-            clear, ok = self._admissible(now_ns, lidar, field, pos, v0, v_cmd)
+            clear, ok = self._admissible(now_ns, lidar, field, pos, v0, v_cmd, yaw)
             free_along = self._free_along(field, pos, courses) if self.lookahead else \
                 np.full(len(courses), np.inf)
 
@@ -402,7 +404,7 @@ class FastPlanner:
                       "escape" if escaping else "dynamic window")
 
     def _admissible(self, now_ns: int, lidar: SectorOccupancy | None, field: DistanceField,
-                    pos: np.ndarray, v0: np.ndarray, v_cmd: np.ndarray
+                    pos: np.ndarray, v0: np.ndarray, v_cmd: np.ndarray, yaw: float
                     ) -> tuple[np.ndarray, np.ndarray]:
         """(clearance along each candidate's trajectory with its stop, admissible)."""
         cfg, tau, a = self.cfg, self.tau, self.a_max
@@ -433,7 +435,7 @@ class FastPlanner:
         # was a ratchet: a vehicle dithering in a pocket crept onto a trunk)
         need = min(self.radius + cfg.safety_margin_m, max(self.radius + MIN_GAP_M, d_now))
         ok = clear >= need
-        ok[ok] = self._seen_by_a_scan(traj[ok])
+        ok[ok] = self._seen_by_a_scan(traj[ok], pos, yaw)
         return clear, ok
 
     def _probe_clear(self, field: DistanceField, pos: np.ndarray, course: float) -> bool:
@@ -441,15 +443,32 @@ class FastPlanner:
         pts = pos + np.stack([np.cos(course) * s, np.sin(course) * s], axis=1)
         return bool(field.at(pts).min() >= self.radius + self.cfg.safety_margin_m)
 
-    def _seen_by_a_scan(self, traj: np.ndarray) -> np.ndarray:
+    def _seen_by_a_scan(self, traj: np.ndarray, pos: np.ndarray, yaw: float) -> np.ndarray:
         """Per trajectory: every point lies where one of the remembered scans (either
         sensor's) saw free space -- in front of the bin's nearest return, and short of
         where a tilted beam met the ground. What a trunk hides is not known to be free: in
         a dense forest a trunk that a nearer one hid appears inside the stopping distance,
         and a stop planned through the hidden space is no stop at all (seen: forest-dense
-        seed 1007 at 10 m/s, pitched 30 deg accelerating, before this check)."""
+        seed 1007 at 10 m/s, pitched 30 deg accelerating, before this check).
+
+        With ``planner.camera_confirms`` and both sensors remembered, a point inside the
+        camera's view (from ``pos``, ``yaw``) must be seen free by the camera as well: the
+        lidar's plane says nothing of what hangs above or below it, and its beam passes
+        through glass."""
+        sources = {s[5] for s in self._scans}
+        if not (self.cfg.camera_confirms and {"camera", "lidar"} <= sources):
+            return self._visible(traj, self._scans).all(axis=1)
+        lidar = self._visible(traj, [s for s in self._scans if s[5] == "lidar"])
+        camera = self._visible(traj, [s for s in self._scans if s[5] == "camera"])
+        rel = traj - pos
+        in_view = np.abs(wrap_angle(np.arctan2(rel[..., 1], rel[..., 0]) - yaw)) <= \
+            self.hfov / 2
+        return (lidar & (camera | ~in_view)).all(axis=1)
+
+    @staticmethod
+    def _visible(traj: np.ndarray, scans: Sequence) -> np.ndarray:
         visible = np.zeros(traj.shape[:2], bool)
-        for _, _, origin, yaw0, limit in reversed(self._scans):  # the newest first
+        for _, _, origin, yaw0, limit, _ in reversed(scans):  # the newest first
             todo = ~visible
             if not todo.any():
                 break
@@ -457,7 +476,7 @@ class FastPlanner:
             rng = np.hypot(rel[:, 0], rel[:, 1])
             b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - yaw0, limit.size)
             visible[todo] = rng <= limit[b]
-        return visible.all(axis=1)
+        return visible
 
     def _free_along(self, field: DistanceField, pos: np.ndarray, courses: np.ndarray
                     ) -> np.ndarray:

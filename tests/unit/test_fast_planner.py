@@ -322,3 +322,16 @@ def test_the_camera_alone_flies_where_its_view_is_free_and_probes_when_still():
     p = fused_planner("planner.w_camera=1", "planner.w_lidar=0")
     out = p.step(T0, state(), camera_profile([(0.8, 0.0, 0.2)], seen_m=0.0), None)
     assert out.command.speed_m_s == 0.0
+
+
+@pytest.mark.parametrize("confirms", [False, True])
+def test_with_camera_confirms_the_lidar_alone_does_not_free_the_cameras_view(confirms):
+    # GIVEN a lidar that sees free far ahead (through a pane) and a camera whose view is
+    # known free only 2 m out
+    p = fused_planner(f"planner.camera_confirms={str(confirms).lower()}")
+    out = p.step(T0, state(vel=(4.5, 0.0)), camera_profile([], seen_m=2.0), lidar([]))
+    ahead = abs(out.command.course_rad) < math.radians(10)
+    if confirms:  # THEN no stop fits inside 2 m at 4.5 m/s straight on: it slows or turns
+        assert out.command.speed_m_s < 2.5 or not ahead
+    else:  # ... while without, the lidar's view is enough
+        assert out.command.speed_m_s >= 4.0 and ahead
