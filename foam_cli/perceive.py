@@ -103,7 +103,7 @@ def plot_depth(last: tuple, hfov_deg: float, out: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from foam_common.sectors import column_of_bearing, edge_bearings_rad
+    from foam_common.sectors import centre_bearings_rad, column_of_bearing, edge_bearings_rad
 
     gray, fd, occ = last
     h, w = gray.shape
@@ -112,17 +112,13 @@ def plot_depth(last: tuple, hfov_deg: float, out: str) -> None:
     hfov = np.radians(hfov_deg)
     for b in edge_bearings_rad(occ.sectors, hfov):
         ax.axvline(float(column_of_bearing(b, w, hfov)), color="yellow", lw=0.6, alpha=0.7)
-    f = (w / 2) / np.tan(hfov / 2)
-    # the features' pixels from their bearing and elevation (the camera looked along +x)
-    u = (w - 1) / 2 - f * np.tan(fd.bearing_rad)
-    v = (h - 1) / 2 - f * np.tan(fd.elevation_rad) / np.cos(fd.bearing_rad)
+    u, v = fd.pixel_px[:, 0], fd.pixel_px[:, 1]
     m = fd.metric
     sc = ax.scatter(u[m], v[m], c=np.minimum(fd.range_m[m], 20), cmap="turbo_r", s=14,
                     vmin=0, vmax=20)
     ax.scatter(u[~m & fd.consistent], v[~m & fd.consistent], s=6, facecolors="none",
                edgecolors="white", lw=0.5)
-    centres = hfov / 2 - (np.arange(occ.sectors) + 0.5) * hfov / occ.sectors
-    for i, b in enumerate(centres):
+    for i, b in enumerate(centre_bearings_rad(occ.sectors, hfov)):
         d = occ.free_distance_m[i]
         ax.text(float(column_of_bearing(b, w, hfov)), h * 0.06,
                 "inf" if not np.isfinite(d) else f"{d:.1f}", color="white", ha="center",

@@ -75,6 +75,9 @@ def sector_of_column(u_px: np.ndarray, width_px: int, m: int, hfov_rad: float) -
     return sector_of_bearing(b, m, hfov_rad)
 
 
+POLAR_BINS = 360  # the sensors' all-round profiles: 1 deg bins (a 0.3 m trunk at 17 m)
+
+
 def polar_bin(bearing_rad: np.ndarray, bins: int) -> np.ndarray:
     """The bin of each bearing in a polar profile of ``bins`` all round (bin 0 starts at
     -pi): the lidar's ``polar_range_m`` and whoever reads it."""

@@ -18,6 +18,7 @@ Built-in worlds:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -200,7 +201,8 @@ def forest_limbs(seed: int = 0) -> World:
                limb.distance_m(*base.goal_xy_m, base.altitude_m)) < LIMB_CLEAR_M:
             continue
         limbs.append(limb)
-    return _replace(base, limbs=tuple(limbs), extra={**base.extra, "limbs": len(limbs)})
+    return dataclasses.replace(base, _cache={}, limbs=tuple(limbs),
+                               extra={**base.extra, "limbs": len(limbs)})
 
 
 def glass(seed: int = 0, course_m: float = 40.0) -> World:
@@ -226,12 +228,6 @@ def glass(seed: int = 0, course_m: float = 40.0) -> World:
     return World(name="glass", seed=seed, start_xy_m=(0.0, 0.0), start_yaw_rad=yaw,
                  goal_xy_m=(course_m, 0.0), boxes=tuple(boxes),
                  bounds_m=(-10.0, -15.0, course_m + 10.0, 15.0))
-
-
-def _replace(world: World, **kw: Any) -> World:
-    import dataclasses
-
-    return dataclasses.replace(world, _cache={}, **kw)
 
 
 def forest_dense(seed: int = 0, course_m: float = 40.0) -> World:

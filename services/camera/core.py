@@ -39,6 +39,8 @@ from foam_common.config import CameraConfig, resolve_switch
 from foam_common.frames import Pose, pose_at
 from foam_common.messages import Image, SectorOccupancy, VehicleState
 from foam_common.sectors import (
+    POLAR_BINS,
+    centre_bearings_rad,
     corridor_free_distance,
     corridor_rays,
     focal_px,
@@ -58,8 +60,7 @@ NS_PER_S = 1e9
 REPLENISH_EVERY_FRAMES = 4  # new corners every 4th frame keeps tracks dense at 30 Hz
 REPLENISH_BELOW_FRACTION = 0.5  # ... or at once when fewer than half the wanted tracks live
 LK_MAX_ERROR = 30.0  # LK residual above this: a lost feature
-POLAR_BINS = 360  # the metric camera's profile: the lidar's 1 deg bins
-CORRIDOR_HALF_WIDTH_M = 0.7  # a sector's free distance: the lidar's corridor
+CORRIDOR_HALF_WIDTH_M = 0.7  # a sector's free distance: the lidar's default corridor
 AGREE_SHARE = 0.15  # a track's successive depth estimates agree within this share
 
 
@@ -104,8 +105,8 @@ class CameraCore:
         self._point = np.full((0, 3), np.nan)
         self._agree = np.empty(0, np.int32)
         self._live = np.empty(0, np.int64)  # tracks used in the current frame
-        self._poses: deque[Pose | None] = deque(maxlen=self._n_hist)  # per frame, newest last
-        # per frame: the camera's rotation to ENU and its position (NaN without a pose)
+        # per frame, newest last: the camera's rotation to ENU and its position (NaN: the
+        # frame had no pose)
         self._cam_r: deque[np.ndarray] = deque(maxlen=self._n_hist)
         self._cam_c: deque[np.ndarray] = deque(maxlen=self._n_hist)
         self.last_depth: FeatureDepth | None = None
@@ -229,11 +230,11 @@ class CameraCore:
 
         pts, disp = self._flow_tracked(frame) if self.track else self._flow_paper(frame)
         self._frames.append((frame, stamp_ns))
-        self._poses.append(pose)
         self._cam_r.append(camera_matrix_enu(pose) if pose else np.full((3, 3), np.nan))
         self._cam_c.append(pose.position_enu_m if pose else np.full(3, np.nan))
         self._frame_index += 1
-        depth = self._depth(frame.shape, hfov) if self.metric else None
+        settings = self._settings(frame.shape, hfov)
+        depth = self._depth(pose, settings) if self.metric else None
 
         if self.derotate and len(pts) and dt_s > 0:
             disp = disp - self.rotation_flow_px(pts, frame.shape, hfov, yaw_rate_rad_s, dt_s)
@@ -245,22 +246,30 @@ class CameraCore:
         sector = sector_of_column(pts[:, 0], frame.shape[1], self.m, hfov) if len(pts) else \
             np.zeros(0, np.int64)
         self.last_features = FeatureFlow(pts, flow, sector)
-        return self._occupancy(stamp_ns, hfov, flow, sector, depth)
+        return self._occupancy(stamp_ns, hfov, flow, sector, depth, settings)
 
-    def _depth(self, shape: tuple[int, int], hfov: float) -> FeatureDepth | None:
-        """Each live track's depth from its parallax since the oldest frame it was seen in
-        (at most ``depth_frames``) with a pose; None without poses."""
+    def _settings(self, shape: tuple[int, int], hfov: float) -> DepthSettings:
         cfg = self.cfg
-        poses, n_hist = self._poses, self._n_hist
-        now = poses[-1]
-        if now is None:
-            self.last_depth = None
-            return None
         h, w = shape
-        known = np.array([p is not None for p in poses])  # oldest first
+        return DepthSettings(
+            focal_px=focal_px(w, hfov), cx_px=(w - 1) / 2, cy_px=(h - 1) / 2,
+            noise_px=cfg.feature_noise_px, max_rel_error=cfg.depth_max_rel_error,
+            consistency_px=cfg.consistency_px, obstacle_band_m=cfg.obstacle_band_m,
+            seen_below_rad=math.radians(cfg.band_below_deg),
+            seen_above_rad=math.radians(cfg.seen_above_deg))
+
+    def _depth(self, now: Pose | None, s: DepthSettings) -> FeatureDepth | None:
+        """Each live track's depth from its parallax since the oldest frame it was seen in
+        (at most ``depth_frames``) with a pose; None without a pose now."""
+        self.last_depth = None
+        if now is None:
+            return None
+        cfg, n_hist = self.cfg, self._n_hist
+        cam_r, cam_c = np.stack(self._cam_r), np.stack(self._cam_c)
+        known = np.isfinite(cam_c[:, 0])  # oldest first
         age = self._age[self._live]
         mid_age = age // 2
-        last = len(poses) - 1
+        last = len(cam_c) - 1
         # the oldest frame the track was seen in (at most depth_frames back) and the one
         # halfway, both with a pose
         use = (age >= 2) & (age <= last)
@@ -268,13 +277,6 @@ class CameraCore:
         tracks = self._tracks[self._live[use]]
         age, mid_age = age[use], mid_age[use]
         rows = np.arange(len(age))
-        s = DepthSettings(
-            focal_px=focal_px(w, hfov), cx_px=(w - 1) / 2, cy_px=(h - 1) / 2,
-            noise_px=cfg.feature_noise_px, max_rel_error=cfg.depth_max_rel_error,
-            consistency_px=cfg.consistency_px, obstacle_band_m=cfg.obstacle_band_m,
-            seen_below_rad=math.radians(cfg.band_below_deg),
-            seen_above_rad=math.radians(cfg.seen_above_deg))
-        cam_r, cam_c = np.stack(self._cam_r), np.stack(self._cam_c)
         fd = feature_depths(
             tracks[:, -1], tracks[rows, n_hist - 1 - age], tracks[rows, n_hist - 1 - mid_age],
             now, cam_r[last - age], cam_c[last - age], cam_r[last - mid_age],
@@ -288,11 +290,10 @@ class CameraCore:
         fd = dataclasses.replace(fd, obstacle=fd.obstacle &
                                  (self._agree[idx] >= cfg.depth_confirmations))
         self.last_depth = fd
-        self._depth_settings = s
         return fd
 
     def _occupancy(self, stamp_ns: int, hfov: float, flow: np.ndarray, sector: np.ndarray,
-                   depth: FeatureDepth | None = None) -> SectorOccupancy:
+                   depth: FeatureDepth | None, settings: DepthSettings) -> SectorOccupancy:
         m = self.m
         per_sector = np.bincount(sector, weights=flow, minlength=m)[:m]
         counts = np.bincount(sector, minlength=m)[:m]
@@ -307,7 +308,7 @@ class CameraCore:
         polar_range = polar_seen = confidence = None
         if depth is not None:
             nearest, free, confidence, polar_range, polar_seen = self._metric_sectors(
-                depth, hfov)
+                depth, settings, hfov)
         return SectorOccupancy(stamp_ns=stamp_ns, seq=self._seq, source="camera", hfov_rad=hfov,
                                occupancy=tuple(float(x) for x in occ), unknown=unknown,
                                feature_count=tuple(int(c) for c in counts),
@@ -315,11 +316,11 @@ class CameraCore:
                                polar_range_m=polar_range, polar_seen_m=polar_seen,
                                depth_confidence=confidence)
 
-    def _metric_sectors(self, fd: FeatureDepth, hfov: float) -> tuple:
+    def _metric_sectors(self, fd: FeatureDepth, s: DepthSettings, hfov: float) -> tuple:
         """Per sector: nearest obstacle, free distance (corridor, and no further than the
         view is known free), the share of features with a depth; the polar profile."""
         m = self.m
-        polar_range, polar_seen = polar_profile(fd, self._depth_settings, POLAR_BINS, hfov)
+        polar_range, polar_seen = polar_profile(fd, s, POLAR_BINS, hfov)
         sector = sector_of_bearing(fd.bearing_rad, m, hfov)
         inside = sector >= 0
         nearest = np.full(m, np.inf)
@@ -331,7 +332,7 @@ class CameraCore:
         free = corridor_free_distance(self._rays, horizontal[o] * np.cos(fd.bearing_rad[o]),
                                       horizontal[o] * np.sin(fd.bearing_rad[o]),
                                       CORRIDOR_HALF_WIDTH_M)
-        centres = polar_bin(hfov / 2 - (np.arange(m) + 0.5) * hfov / m, POLAR_BINS)
+        centres = polar_bin(centre_bearings_rad(m, hfov), POLAR_BINS)
         free = np.minimum(free, polar_seen[centres])
         counts = np.bincount(sector[inside], minlength=m)[:m]
         resolved = np.bincount(sector[inside & fd.metric], minlength=m)[:m]

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from foam_common.frames import FLU_FROM_CAMERA, Pose
-from foam_common.sectors import polar_bearings_rad, polar_bin
+from foam_common.sectors import polar_bearings_rad, polar_bin, wrap_angle
 
 MIN_BASELINE_M = 0.02  # below this the frames are one viewpoint: nothing is measured
 ROTATION_PRIOR_RAD = math.radians(2.0)  # how far the attitude's rotation may be off
@@ -80,6 +80,7 @@ class FeatureDepth:
     height_m: np.ndarray  # above the camera (metric ones; NaN otherwise)
     rel_error: np.ndarray
     point_enu_m: np.ndarray  # (N, 3) metric ones' world point (NaN otherwise)
+    pixel_px: np.ndarray  # (N, 2) where each feature is in the current frame
 
 
 def camera_matrix_enu(pose: Pose) -> np.ndarray:
@@ -93,6 +94,14 @@ def rays_enu(px: np.ndarray, s: DepthSettings, r_wc: np.ndarray) -> np.ndarray:
                     np.ones(len(px))], axis=1)
     d = ray @ r_wc.T if r_wc.ndim == 2 else np.einsum("nij,nj->ni", r_wc, ray)
     return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def project_px(pc: np.ndarray, s: DepthSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame vectors (N, 3) to pixels (N, 2), and which lie in front of it."""
+    ahead = pc[:, 2] > 1e-3
+    z = np.where(ahead, pc[:, 2], 1.0)
+    return np.stack([s.cx_px + s.focal_px * pc[:, 0] / z, s.cy_px + s.focal_px * pc[:, 1] / z],
+                    axis=1), ahead
 
 
 def refine_rotation(d1: np.ndarray, d0: np.ndarray, b: np.ndarray,
@@ -155,11 +164,8 @@ def looming_ranges(now_px: np.ndarray, d0: np.ndarray, r_now: np.ndarray, t: np.
     rows = np.flatnonzero(want)
     if n < 3 or not len(rows):
         return out_r, out_rel
-    q = d0 @ r_now  # old rays in the current camera frame (R^T d, row-wise)
-    ahead = q[:, 2] > 1e-3
-    z = np.where(ahead, q[:, 2], 1.0)
-    old_px = np.stack([s.cx_px + s.focal_px * q[:, 0] / z, s.cy_px + s.focal_px * q[:, 1] / z],
-                      axis=1)
+    # old rays in the current camera frame (R^T d, row-wise)
+    old_px, ahead = project_px(d0 @ r_now, s)
     t_z = t @ r_now[:, 2]  # how far each feature's old camera was behind along the axis
     # only the wanted features' rows: (W, N)
     s1 = np.linalg.norm(now_px[rows, None] - now_px[None], axis=2)
@@ -184,31 +190,6 @@ def looming_ranges(now_px: np.ndarray, d0: np.ndarray, r_now: np.ndarray, t: np.
                                 (now_px[rows, 1] - s.cy_px) / s.focal_px), 1.0)
     out_r[rows] = np.where(agree, med * ray_len, np.inf)
     out_rel[rows] = np.where(agree, 2 * s.noise_px / g / np.sqrt(count), np.inf)
-    return out_r, out_rel
-    q = d0 @ r_now  # old rays in the current camera frame (R^T d, row-wise)
-    ahead = q[:, 2] > 1e-3
-    z = np.where(ahead, q[:, 2], 1.0)
-    old_px = np.stack([s.cx_px + s.focal_px * q[:, 0] / z, s.cy_px + s.focal_px * q[:, 1] / z],
-                      axis=1)
-    t_z = t @ r_now[:, 2]  # how far each feature's old camera was behind along the axis
-    s1 = np.linalg.norm(now_px[:, None] - now_px[None], axis=2)
-    s0 = np.linalg.norm(old_px[:, None] - old_px[None], axis=2)
-    growth = s1 - s0
-    pair = (s1 >= LOOM_MIN_SEPARATION_PX) & (s1 <= LOOM_NEIGHBOUR_PX) & \
-        (group[:, None] == group[None]) & ahead[:, None] & ahead[None] & \
-        (growth >= LOOM_MIN_GROWTH_PX) & (t_z[:, None] > MIN_BASELINE_M)
-    pair[~want] = False
-    depth = np.where(pair, t_z[:, None] * s0 / np.maximum(growth, 1e-9), np.nan)
-    ray_len = np.hypot(np.hypot((now_px[:, 0] - s.cx_px) / s.focal_px,
-                                (now_px[:, 1] - s.cy_px) / s.focal_px), 1.0)
-    for i in np.flatnonzero(pair.sum(axis=1) >= 2):
-        zs = depth[i][pair[i]]
-        med = float(np.median(zs))
-        if zs.max() > LOOM_AGREE * zs.min():
-            continue
-        g = float(np.median(growth[i][pair[i]]))
-        out_r[i] = med * ray_len[i]
-        out_rel[i] = 2 * s.noise_px / g / math.sqrt(len(zs))
     return out_r, out_rel
 
 
@@ -261,12 +242,9 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
             # true camera is (I + [w]x) R_mid, so a point is seen as R_mid^T (I - [w]x) p
             _, w_mid = _rotate_rays(rays_enu(mid_px, s, r_mid), mid_group, d1, c_mid - c1)
             rel_mid = rel_mid - np.cross(w_mid, rel_mid)
-        pc = np.einsum("nji,nj->ni", r_mid, rel_mid)  # world -> mid camera (R^T)
-        ahead = pc[:, 2] > 1e-3
-        z = np.where(ahead, pc[:, 2], 1.0)
-        u = s.cx_px + s.focal_px * pc[:, 0] / z
-        v = s.cy_px + s.focal_px * pc[:, 1] / z
-        err = np.hypot(u - mid_px[:, 0], v - mid_px[:, 1])
+        # world -> mid camera (R^T)
+        uv, ahead = project_px(np.einsum("nji,nj->ni", r_mid, rel_mid), s)
+        err = np.hypot(uv[:, 0] - mid_px[:, 0], uv[:, 1] - mid_px[:, 1])
         bad = metric & (~ahead | (err > s.consistency_px))
         metric &= ~bad
         consistent &= ~bad
@@ -275,13 +253,12 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
     rng = np.where(metric, l1, np.inf)
     height = np.where(metric, l1 * d1[:, 2], np.nan)
     lower = np.where(metric, np.minimum(lower, l1), lower)
-    bearing = np.arctan2(d1[:, 1], d1[:, 0]) - now.yaw_rad
-    bearing = (bearing + np.pi) % (2 * np.pi) - np.pi
+    bearing = wrap_angle(np.arctan2(d1[:, 1], d1[:, 0]) - now.yaw_rad)
     elevation = np.arcsin(np.clip(d1[:, 2], -1.0, 1.0))
     obstacle = metric & (np.abs(np.nan_to_num(height, nan=np.inf)) <= s.obstacle_band_m)
     point = np.where(metric[:, None], c1 + np.where(metric, l1, 0.0)[:, None] * d1, np.nan)
     return FeatureDepth(metric, consistent, obstacle, bearing, elevation, rng, lower, height,
-                        rel, point)
+                        rel, point, now_px)
 
 
 def polar_profile(fd: FeatureDepth, s: DepthSettings, bins: int, hfov_rad: float,

@@ -40,6 +40,7 @@ from foam_common.config import LidarConfig, resolve_switch
 from foam_common.frames import pose_at
 from foam_common.messages import LidarScan, SectorOccupancy, VehicleState
 from foam_common.sectors import (
+    POLAR_BINS,
     corridor_free_distance,
     corridor_rays,
     polar_bin,
@@ -48,7 +49,6 @@ from foam_common.sectors import (
 )
 
 FREE_RANGE_M = 30.0  # beyond this a corridor counts as free (+inf): 3x d_max
-POLAR_BINS = 360  # the 360 deg profile for planners: 1 deg bins (a 0.3 m trunk at 17 m)
 
 
 class LidarCore:

@@ -332,7 +332,8 @@ class FastPlanner:
         self._update_field(profiles)
         lidars = [p for p in profiles if p.source == "lidar"]
         # the decision's delay counts from the scan's stamp; the camera's without a lidar
-        lidar = lidars[0] if lidars else (profiles[0] if profiles else None)
+        basis = lidars or list(profiles)
+        basis_ns = basis[0].stamp_ns if basis else now_ns
         field = self._field
         pos = np.array(state.position_enu_m[:2])
         v0 = np.array(state.velocity_enu_m_s[:2])
@@ -357,7 +358,7 @@ class FastPlanner:
             clear, ok = np.zeros(len(cc)), np.zeros(len(cc), bool)
             free_along = np.zeros(len(courses))
         else:  # an empty field still has its sight limits (a lidar that sees the ground)
-            clear, ok = self._admissible(now_ns, lidar, field, pos, v0, v_cmd, yaw)
+            clear, ok = self._admissible(now_ns - basis_ns, field, pos, v0, v_cmd, yaw)
             free_along = self._free_along(field, pos, courses) if self.lookahead else \
                 np.full(len(courses), np.inf)
 
@@ -403,12 +404,12 @@ class FastPlanner:
         return Choice(course, speed, course, int(ok.sum()), escaping,
                       "escape" if escaping else "dynamic window")
 
-    def _admissible(self, now_ns: int, lidar: SectorOccupancy | None, field: DistanceField,
+    def _admissible(self, age_ns: int, field: DistanceField,
                     pos: np.ndarray, v0: np.ndarray, v_cmd: np.ndarray, yaw: float
                     ) -> tuple[np.ndarray, np.ndarray]:
         """(clearance along each candidate's trajectory with its stop, admissible)."""
         cfg, tau, a = self.cfg, self.tau, self.a_max
-        age_s = max(0.0, (now_ns - lidar.stamp_ns) / 1e9) if lidar is not None else 0.0
+        age_s = max(0.0, age_ns / 1e9)  # of the perception the decision rests on
         delay = cfg.command_delay_s + min(age_s, 0.5)
         # the delay: the previous command still flies (shared by every candidate)
         last = v0 if self._last_cmd is None else self._last_cmd
