@@ -143,6 +143,8 @@ class LidarConfig:
                     choices=(115200, 256000, 1000000))
     mount_yaw_deg: float = opt(0.0, "RPLIDAR: where its 0 deg points, counter-clockwise from "
                                "the nose", lo=-360.0, hi=360.0)
+    upside_down: bool = opt(False, "RPLIDAR mounted upside down (its clockwise angles are then "
+                            "counter-clockwise from above; foam doctor lidar --hold left tells)")
 
 
 @dataclass(frozen=True)

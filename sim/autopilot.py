@@ -10,7 +10,10 @@ mode numbers, arming, setpoints, and the failsafes of ``docs``' MAVLink facts:
 
 :class:`MavlinkAutopilot` puts it on a pymavlink link: heartbeats at 1 Hz, telemetry at the
 rates asked for with SET_MESSAGE_INTERVAL (50 Hz default), COMMAND_ACK for every
-COMMAND_LONG.
+COMMAND_LONG, the parameter protocol (PARAM_REQUEST_READ/LIST, PARAM_SET) with the
+firmware's defaults for the parameters a companion's bring-up reads, AUTOPILOT_VERSION and
+GPS_GLOBAL_ORIGIN on MAV_CMD_REQUEST_MESSAGE. ``position_valid = False`` plays a vehicle
+without a position estimate: no LOCAL_POSITION_NED and no EKF origin.
 """
 
 from __future__ import annotations
@@ -30,6 +33,22 @@ PX4_OFFBOARD_MIN_STREAM = 2  # setpoints seen before OFFBOARD is accepted
 ARDUPILOT_GUIDED_TIMEOUT_S = 3.0  # GUID_TIMEOUT
 LANDED_Z_M = 0.4  # below this and not climbing or sinking: on the ground (sphere r 0.3 m)
 MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = 0, 2, 3
+MAV_RESULT_FAILED = 4
+
+_REAL32, _INT32, _INT8 = mc.MAV_PARAM_TYPE_REAL32, 6, 2  # MAV_PARAM_TYPE INT32, INT8
+# (value, MAV_PARAM_TYPE) at the firmware's defaults: PX4 v1.14 (ekf2_params.c,
+# commander_params.c, the MAVLink and serial modules), ArduCopter 4.5 (Parameters.cpp,
+# AP_SerialManager, AP_NavEKF3)
+DEFAULT_PARAMS: dict[str, dict[str, tuple[float, int]]] = {
+    "px4": {"COM_OF_LOSS_T": (1.0, _REAL32), "COM_OBL_RC_ACT": (0, _INT32),
+            "MAV_1_CONFIG": (0, _INT32), "SER_TEL2_BAUD": (921600, _INT32),
+            "EKF2_HGT_REF": (1, _INT32), "COM_ARM_WO_GPS": (1, _INT32)},
+    "ardupilot": {"GUID_TIMEOUT": (3.0, _REAL32), "SERIAL2_PROTOCOL": (2, _INT8),
+                  "SERIAL2_BAUD": (57, _INT32), "EK3_SRC1_POSZ": (1, _INT8),
+                  "EK3_SRC1_POSXY": (3, _INT8)},
+}
+# flight_sw_version: major << 24 | minor << 16 | patch << 8 | type (255 = official)
+FIRMWARE = {"px4": (1, 14, 3), "ardupilot": (4, 5, 7)}
 
 
 @dataclass
@@ -174,8 +193,13 @@ class MavlinkAutopilot:
     """The model on a pymavlink link (the sim's end: udpout to the bridge, or udpin)."""
 
     def __init__(self, kind: str, connection: str, system_id: int = 1,
-                 start_landed: bool = False) -> None:
+                 start_landed: bool = False, params: dict[str, float] | None = None,
+                 position_valid: bool = True) -> None:
         self.model = AutopilotModel(kind, armed=not start_landed)
+        self.params = {k: list(v) for k, v in DEFAULT_PARAMS[kind].items()}
+        for name, value in (params or {}).items():
+            self.params.setdefault(name, [value, _REAL32])[0] = value
+        self.position_valid = position_valid
         self.conn = mavutil.mavlink_connection(connection, source_system=system_id,
                                                source_component=1)
         self.last_heartbeat_s = -1.0
@@ -195,6 +219,10 @@ class MavlinkAutopilot:
             if t == "SET_POSITION_TARGET_LOCAL_NED":
                 self.model.on_setpoint(now_s, msg.coordinate_frame, msg.type_mask, msg.vx,
                                        msg.vy, msg.vz, msg.yaw)
+            elif t in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"):
+                self._param(msg)
+            elif t == "COMMAND_LONG" and msg.command == mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE:
+                self._request_message(now_s, msg)
             elif t == "COMMAND_LONG":
                 if msg.command == mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and \
                         int(msg.param1) == mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED \
@@ -216,6 +244,46 @@ class MavlinkAutopilot:
             self.last_telemetry_s = now_s
             self._telemetry(now_s, quad)
 
+    def _param(self, msg) -> None:
+        names = list(self.params)
+        t = msg.get_type()
+        if t == "PARAM_REQUEST_LIST":
+            wanted = names
+        else:
+            name = msg.param_id if t == "PARAM_SET" or msg.param_index < 0 else \
+                (names[msg.param_index] if msg.param_index < len(names) else "")
+            if name not in self.params:
+                return  # both autopilots stay silent on an unknown name
+            if t == "PARAM_SET":
+                self.params[name][0] = mc.decode_param(self.model.kind, msg.param_value,
+                                                    self.params[name][1])
+            wanted = [name]
+        for name in wanted:
+            value, ptype = self.params[name]
+            self.conn.mav.param_value_send(name.encode(), mc.encode_param(self.model.kind, value,
+                                                                       ptype),
+                                           ptype, len(names), names.index(name))
+
+    def _request_message(self, now_s: float, msg) -> None:
+        wanted = int(msg.param1)
+        m = mavutil.mavlink
+        if wanted == m.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self.conn.mav.command_ack_send(msg.command, MAV_RESULT_ACCEPTED)
+            major, minor, patch = FIRMWARE[self.model.kind]
+            caps = m.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | (
+                m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if self.model.kind == "px4"
+                else m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+            self.conn.mav.autopilot_version_send(
+                caps, major << 24 | minor << 16 | patch << 8 | 255, 0, 0, 0, bytes(8),
+                bytes(8), bytes(8), 0, 0, 0)
+        elif wanted == m.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN and self.position_valid:
+            self.conn.mav.command_ack_send(msg.command, MAV_RESULT_ACCEPTED)
+            # PX4 SITL's default home in Zurich, 488 m AMSL (degE7, mm)
+            self.conn.mav.gps_global_origin_send(473_977_420, 85_455_940, 488_000,
+                                                 int(now_s * 1e6))
+        else:
+            self.conn.mav.command_ack_send(msg.command, MAV_RESULT_FAILED)
+
     def setpoint_for(self, quad: Quadcopter, altitude_m: float) -> Setpoint:
         sp = self.model.setpoint_for(quad, altitude_m)
         self._log_events()
@@ -228,9 +296,12 @@ class MavlinkAutopilot:
 
     def _telemetry(self, now_s: float, quad: Quadcopter) -> None:
         ms = int((now_s - (self.boot_s or 0.0)) * 1000)
-        x, y, z = mc.enu_to_ned(*(float(v) for v in quad.pos))
-        vx, vy, vz = mc.enu_to_ned(*(float(v) for v in quad.vel))
-        self.conn.mav.local_position_ned_send(ms, x, y, z, vx, vy, vz)
+        # PX4's stream sends it only with xy_valid && v_xy_valid; ArduPilot only with an
+        # EKF origin
+        if self.position_valid:
+            x, y, z = mc.enu_to_ned(*(float(v) for v in quad.pos))
+            vx, vy, vz = mc.enu_to_ned(*(float(v) for v in quad.vel))
+            self.conn.mav.local_position_ned_send(ms, x, y, z, vx, vy, vz)
         roll, pitch = float(quad.roll), -float(quad.pitch)  # FLU/ENU -> FRD/NED
         self.conn.mav.attitude_send(ms, roll, pitch, mc.yaw_enu_to_ned(float(quad.yaw)),
                                     0.0, 0.0, -float(quad.yaw_rate_rad_s))

@@ -3,13 +3,18 @@
 It answers GET_INFO, GET_HEALTH, RESET, STOP and SCAN as the protocol description
 says, streams turns of a room (a wall ``wall_m`` away all round, an obstacle at
 ``obstacle_deg`` clockwise at ``obstacle_m``), and can corrupt, truncate or vanish
-on request. The path handed to the driver is a symlink (as udev makes
-``/dev/rplidar``), so "the device comes back" is a new pty behind the same path.
+on request. Like a real UART it hears nothing when the port is opened at another speed
+than ``baud`` (read from the pty's termios2, where pyserial sets it); ``mirrored`` plays
+a device mounted upside down (its angles run the other way seen from above) and
+``no_return`` one whose every sample is 0 (a covered window). The path handed to the
+driver is a symlink (as udev makes ``/dev/rplidar``), so "the device comes back" is a new
+pty behind the same path.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import select
 import struct
@@ -21,18 +26,21 @@ from pathlib import Path
 from services.lidar import rplidar as rp
 
 S1_MODEL = 0x61
+TCGETS2 = 0x802C542A  # struct termios2 (44 bytes): c_ospeed at offset 40 (x86_64, aarch64)
 
 
 class FakeRplidar:
     def __init__(self, link: Path, *, samples_per_turn: int = 360, turn_hz: float = 10.0,
                  wall_m: float = 5.0, obstacle_deg: float = 0.0, obstacle_m: float = 1.5,
-                 health: int = 0, model: int = S1_MODEL) -> None:
+                 health: int = 0, model: int = S1_MODEL, baud: int | None = None,
+                 mirrored: bool = False, no_return: bool = False) -> None:
         self.link = link
         self.samples_per_turn = samples_per_turn
         self.turn_hz = turn_hz
         self.wall_m, self.obstacle_deg, self.obstacle_m = wall_m, obstacle_deg, obstacle_m
         self.health = health
         self.model = model
+        self.baud, self.mirrored, self.no_return = baud, mirrored, no_return
         self.requests: list[int] = []
         self.garbage_every_turn = b""  # bytes injected after each turn's first sample
         self.truncate_next = False  # cut the next turn's first sample short
@@ -77,7 +85,21 @@ class FakeRplidar:
         with contextlib.suppress(OSError):
             os.write(self.master, data)
 
+    def _port_baud(self) -> int | None:
+        try:
+            raw = fcntl.ioctl(self._slave, TCGETS2, bytes(44))
+        except OSError:
+            return None
+        return struct.unpack_from("<I", raw, 40)[0]
+
+    def _hears(self) -> bool:
+        return self.baud is None or self._port_baud() in (None, self.baud)
+
     def _sample_range_m(self, angle_deg: float) -> float:
+        if self.mirrored:  # upside down: what stands at clockwise a is reported at -a
+            angle_deg = -angle_deg
+        if self.no_return:
+            return 0.0
         off = abs((angle_deg - self.obstacle_deg + 180) % 360 - 180)
         return self.obstacle_m if off <= 5.0 else self.wall_m
 
@@ -137,7 +159,8 @@ class FakeRplidar:
                         self.requests.append(cmd)
                         continue
                     del buf[:2]
-                    self._answer(cmd)
+                    if self._hears():  # at the wrong speed a request is line noise
+                        self._answer(cmd)
             if self._scanning.is_set() and time.monotonic() >= next_turn:
                 next_turn = time.monotonic() + 1.0 / self.turn_hz
                 self._write(self._turn_bytes())

@@ -4,34 +4,48 @@
 #   docker build -f deploy/docker/Dockerfile --build-arg EXTRAS=sim -t foam:sim .  # + sim
 #
 # The vehicle image carries no pybullet or matplotlib; only the sim image does.
-ARG PYTHON_VERSION=3.11
-FROM python:${PYTHON_VERSION}-slim
+# BASE is any Debian-based image with python3 (>= 3.11, for tomllib) and its venv module:
+# the official Python image by default; `make compose-test` passes a debootstrapped
+# Debian 12 where no registry can be reached (--build-arg BASE=foam-base:bookworm).
+ARG BASE=python:3.11-slim
+FROM ${BASE}
 
 ARG EXTRAS=""
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
-    PIP_DISABLE_PIP_VERSION_CHECK=1
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PATH=/opt/venv/bin:$PATH
 
-# OpenCV (headless) needs GLib; the sim's EGL renderer needs Mesa's EGL and a compiler
-# where pybullet has no wheel for the platform (aarch64)
+# OpenCV (headless) needs GLib; the sim's EGL renderer needs Mesa's EGL
 RUN apt-get update \
  && apt-get install -y --no-install-recommends libglib2.0-0 \
- && if [ -n "$EXTRAS" ]; then \
-      apt-get install -y --no-install-recommends libegl1 libgl1 g++; \
-    fi \
+ && if [ -n "$EXTRAS" ]; then apt-get install -y --no-install-recommends libegl1 libgl1; fi \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /opt/foam
-# the project from its own files only (see .dockerignore): no runs/, no .venv
+# the dependencies first, from pyproject.toml alone, so a code change rebuilds one small
+# layer; a venv because Debian's own python3 refuses system-wide pip installs (PEP 668).
+# pybullet has no wheel off x86_64 (a Jetson is aarch64): there it compiles, with a g++
+# that leaves in the same layer
 COPY pyproject.toml README.md ./
+RUN python3 -m venv /opt/venv \
+ && python3 -c "import sys, tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
+print('\n'.join(p['dependencies'] + [d for e in sys.argv[1].split(',') if e \
+for d in p['optional-dependencies'][e]]))" "$EXTRAS" > /tmp/requirements.txt \
+ && if [ -n "$EXTRAS" ] && [ "$(uname -m)" != x86_64 ]; then \
+      apt-get update && apt-get install -y --no-install-recommends g++ python3-dev; fi \
+ && pip install -r /tmp/requirements.txt \
+ && if [ -n "$EXTRAS" ] && [ "$(uname -m)" != x86_64 ]; then \
+      apt-get purge -y --auto-remove g++ python3-dev && rm -rf /var/lib/apt/lists/*; fi
+
+# the project from its own files only (see .dockerignore): no runs/, no .venv
 COPY foam_common ./foam_common
 COPY services ./services
 COPY sim ./sim
 COPY foam_cli ./foam_cli
 COPY deploy/config /etc/foam
-RUN pip install ".${EXTRAS:+[$EXTRAS]}" \
- && if [ -n "$EXTRAS" ]; then apt-get purge -y g++ && apt-get autoremove -y; fi
+RUN pip install --no-deps . && rm -rf /opt/foam/build
 
 # non-root; dialout opens the lidar and autopilot serial ports, video the camera
 RUN useradd --system --uid 10001 --create-home --groups dialout,video foam

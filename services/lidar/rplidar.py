@@ -142,6 +142,7 @@ class ScanParser:
 
     resyncs: int = 0  # bytes dropped to find the sample boundary again
     samples: int = 0
+    zeros: int = 0  # samples without a return (distance 0), left out of the turns
     _buf: bytearray = field(default_factory=bytearray)
     _turn: list[tuple[float, float]] = field(default_factory=list)
     _started: bool = False
@@ -180,22 +181,27 @@ class ScanParser:
                 self._started = True
             if self._started and distance_q2:  # 0 = no return; before the first S: partial
                 self._turn.append((angle_q6 / 64.0, distance_q2 / 4000.0))
+            elif self._started:
+                self.zeros += 1
         del buf[:i]
         return turns
 
 
 def turn_to_ranges(turn: list[tuple[float, float]], mount_yaw_deg: float = 0.0,
-                   bins: int = TURN_BINS) -> tuple[float, float, np.ndarray]:
+                   bins: int = TURN_BINS, upside_down: bool = False
+                   ) -> tuple[float, float, np.ndarray]:
     """(angle_min_rad, angle_increment_rad, ranges_m) in FLU for a LidarScan.
 
     The device's clockwise angle becomes a counter-clockwise bearing from the nose
     (``mount_yaw_deg``: where the device's 0 deg points, counter-clockwise from the
-    nose); the nearest return per beam wins, a beam without one is +inf (no return).
+    nose; upside down, its clockwise is counter-clockwise seen from above); the nearest
+    return per beam wins, a beam without one is +inf (no return).
     """
     ranges = np.full(bins, np.inf, dtype=np.float32)
     if turn:
         a = np.array(turn, dtype=np.float64)
-        bearing = np.radians(mount_yaw_deg - a[:, 0]) % (2 * math.pi)
+        sign = 1.0 if upside_down else -1.0
+        bearing = np.radians(mount_yaw_deg + sign * a[:, 0]) % (2 * math.pi)
         idx = np.round(bearing / (2 * math.pi / bins)).astype(np.int64) % bins
         np.minimum.at(ranges, idx, a[:, 1].astype(np.float32))
     return 0.0, 2 * math.pi / bins, ranges

@@ -54,7 +54,8 @@ class LidarService(Service):
                 self.out.put(perceive_scan(self.core, scan, tuple(self.states)))
             return
         for turn in self.device.poll():
-            angle_min, increment, ranges = turn_to_ranges(turn, self.cfg.lidar.mount_yaw_deg)
+            angle_min, increment, ranges = turn_to_ranges(
+                turn, self.cfg.lidar.mount_yaw_deg, upside_down=self.cfg.lidar.upside_down)
             self.scan_seq += 1
             info = self.device.info
             scan = m.LidarScan(stamp_ns=now_ns(), seq=self.scan_seq, angle_min_rad=angle_min,

@@ -23,6 +23,7 @@ Firmware quirks, hidden here so nobody else meets them:
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from enum import IntFlag
 
@@ -138,6 +139,24 @@ def set_mode_params(autopilot: str, mode: str) -> tuple[float, float, float]:
     if mode not in ARDUCOPTER:
         raise ValueError(f"ArduCopter mode {mode!r}: not one of {', '.join(ARDUCOPTER)}")
     return MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUCOPTER[mode], 0
+
+
+MAV_PARAM_TYPE_REAL32 = 9
+
+
+def encode_param(kind: str, value: float, param_type: int) -> float:
+    """PARAM_VALUE's float field: PX4 sends an integer's bytes (PARAM_ENCODE_BYTEWISE),
+    ArduPilot the integer cast to a float (PARAM_ENCODE_C_CAST)."""
+    if kind == "px4" and param_type != MAV_PARAM_TYPE_REAL32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_param(kind: str, value: float, param_type: int) -> float:
+    """The inverse of :func:`encode_param`, for the companion's side."""
+    if kind == "px4" and param_type != MAV_PARAM_TYPE_REAL32:
+        return float(struct.unpack("<i", struct.pack("<f", value))[0])
+    return float(value)
 
 
 def autopilot_kind(heartbeat_autopilot: int) -> str | None:
