@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
 
-.PHONY: demo test test-fast bench lint format clean
+.PHONY: demo test test-fast bench lint format clean compose-test
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,11 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/perception.py --json runs/bench/perception.json
 	$(BIN)/python benchmarks/simulator.py --json runs/bench/sim.json
 	$(BIN)/python benchmarks/latency.py --json runs/bench/latency.json
+
+# not part of `make test`: builds both images and flies the compose mission on a real
+# Docker engine it starts itself (as root; see docs/deploy.md for its time)
+compose-test: $(STAMP)
+	$(BIN)/python deploy/docker/compose_test.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

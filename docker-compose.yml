@@ -6,10 +6,11 @@
 #
 # Every service is the same image with another command; they find each other through
 # the Zenoh router (tcp/zenoh:7447). Clients fail fast when the router is down, so each
-# waits for it to be healthy, and restarts on failure. tests/integration/test_compose.py
-# parses this file and runs each command locally (no Docker engine on the CI machines).
-name: foam
-
+# waits for it to be healthy, and restarts on failure. tests/integration/test_deploy.py
+# parses this file and runs each command locally (no Docker engine on the CI machines);
+# `make compose-test` builds the images and flies the sim profile on a real engine.
+# The project's name (foam) is in .env, which Compose v2 and Debian's docker-compose 1.29
+# both read; a top-level `name:` would be refused by 1.29.
 x-foam: &foam
   image: foam:sim
   build:

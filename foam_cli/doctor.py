@@ -397,7 +397,8 @@ def camera_checks(cfg: FoamConfig, source: str, n_frames: int, fov_target: str |
             want_wh = parse_resolution(cc.resolution, "camera.resolution")
             dev = DeviceSource(source, *want_wh, cc.fps, cc.exposure)
             dev.open()
-            exposure = "auto" if cc.exposure < 0 else f"fixed {cc.exposure:g}"
+            exposure = ("auto" if cc.exposure < 0 else f"fixed {cc.exposure:g}") + \
+                f", the device reads {dev.cap.get(cv2.CAP_PROP_EXPOSURE):g}"  # type: ignore
             t0 = time.monotonic()
             try:
                 while len(frames) < n_frames:

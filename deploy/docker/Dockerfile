@@ -39,16 +39,13 @@ for d in p['optional-dependencies'][e]]))" "$EXTRAS" > /tmp/requirements.txt \
  && if [ -n "$EXTRAS" ] && [ "$(uname -m)" != x86_64 ]; then \
       apt-get purge -y --auto-remove g++ python3-dev && rm -rf /var/lib/apt/lists/*; fi
 
-# the project from its own files only (see .dockerignore): no runs/, no .venv
-COPY foam_common ./foam_common
-COPY services ./services
-COPY sim ./sim
-COPY foam_cli ./foam_cli
-COPY deploy/config /etc/foam
-RUN pip install --no-deps . && rm -rf /opt/foam/build
-
+# the project from its own files only (.dockerignore keeps out runs/, .venv, tests, docs);
+# one COPY and one RUN: every layer is a full copy of the tree under the vfs driver
+COPY . /opt/foam
+RUN pip install --no-deps . && rm -rf /opt/foam/build \
+ && mkdir -p /etc/foam && cp deploy/config/*.toml /etc/foam/ \
+ && useradd --system --uid 10001 --create-home --groups dialout,video foam
 # non-root; dialout opens the lidar and autopilot serial ports, video the camera
-RUN useradd --system --uid 10001 --create-home --groups dialout,video foam
 USER foam
 WORKDIR /home/foam
 

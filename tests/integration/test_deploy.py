@@ -109,7 +109,8 @@ def test_every_service_is_a_real_script_with_valid_flags_and_config(name):
 
 
 def test_profiles_sim_by_default_vehicle_with_devices():
-    assert (REPO / ".env").read_text().strip() == "COMPOSE_PROFILES=sim"
+    env = dict(line.split("=", 1) for line in (REPO / ".env").read_text().split())
+    assert env == {"COMPOSE_PROJECT_NAME": "foam", "COMPOSE_PROFILES": "sim"}
     sim, vehicle = profile_services("sim"), profile_services("vehicle")
     assert {s["command"][0] for s in sim.values()} == {
         "foam-sim", "foam-camera", "foam-lidar", "foam-planner", "foam-mavlink"}
@@ -123,13 +124,31 @@ def test_profiles_sim_by_default_vehicle_with_devices():
 
 def test_the_dockerfile_installs_the_project_as_a_non_root_user():
     text = (REPO / "deploy" / "docker" / "Dockerfile").read_text()
-    assert re.search(r"^FROM python:\$\{PYTHON_VERSION\}-slim", text, re.M)
+    # the official Python image by default; any Debian base by --build-arg BASE
+    assert re.search(r"^ARG BASE=python:3\.\d+-slim$", text, re.M)
+    assert re.search(r"^FROM \$\{BASE\}$", text, re.M)
     for src in re.findall(r"^COPY (\S+) ", text, re.M):
         assert (REPO / src).exists(), src
     assert re.search(r"^USER foam$", text, re.M)
     assert "HEALTHCHECK" in text and "foam status --require" in text
     ignore = (REPO / ".dockerignore").read_text().split()
     assert ".venv" in ignore and "runs" in ignore
+    # nothing the image installs is kept out of the build context
+    needed = {"pyproject.toml", "README.md", "foam_common", "services", "sim", "foam_cli",
+              "deploy"}
+    assert not needed & set(ignore)
+
+
+def test_the_local_override_swaps_only_the_router():
+    local = yaml.safe_load((REPO / "deploy" / "docker" / "compose.local.yml").read_text())
+    assert set(local["services"]) == {"zenoh"}
+    z = local["services"]["zenoh"]
+    assert z["command"][0] in SCRIPTS and z["command"][0] == "foam-router"
+    # the same mounted router configuration as the official image's
+    official = COMPOSE["services"]["zenoh"]
+    cfg = z["command"][z["command"].index("--zenoh-config") + 1]
+    assert cfg == official["command"][official["command"].index("--config") + 1]
+    assert z["image"] == COMPOSE["services"]["sim"]["image"]
 
 
 def test_the_simulated_mission_runs_from_the_compose_commands(router_endpoint, tmp_path):
