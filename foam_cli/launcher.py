@@ -29,7 +29,7 @@ from foam_common.keys import Keys, SimKeys
 from foam_common.runtime import Shutdown
 
 log = logging.getLogger("foam.up")
-SERVICES = ("camera", "lidar", "planner", "sim", "mavlink")
+SERVICES = ("camera", "lidar", "planner", "sim", "mavlink", "record")
 DEFAULT_SERVICES = ("camera", "lidar", "planner", "sim")
 SIM_MAVLINK_PORT = 14550
 STOP_GRACE_S = 5.0
@@ -46,7 +46,8 @@ def console_script(name: str) -> list[str]:
         return [found]
     modules = {"foam-camera": "services.camera.service", "foam-lidar": "services.lidar.service",
                "foam-planner": "services.planner.service", "foam-sim": "sim.service",
-               "foam-mavlink": "services.mavlink_bridge.service"}
+               "foam-mavlink": "services.mavlink_bridge.service",
+               "foam-record": "services.recorder.service"}
     return [sys.executable, "-m", modules[name]]
 
 
@@ -91,6 +92,10 @@ class Launcher:
         self.autopilot = getattr(args, "autopilot", None)
         if self.autopilot and "mavlink" not in self.services:
             self.services.append("mavlink")  # the bridge in the loop, as on the vehicle
+        self.record_args = ([] if not getattr(args, "record", None) else ["--out", args.record]) \
+            + (["--view"] if getattr(args, "view", False) else [])
+        if self.record_args and "record" not in self.services:
+            self.services.insert(0, "record")  # first: it must hear the episode's start
         unknown = set(self.services) - set(SERVICES)
         if unknown:
             raise ConfigError(f"--services: {', '.join(sorted(unknown))} not among "
@@ -114,6 +119,8 @@ class Launcher:
                          f"udpout:127.0.0.1:{SIM_MAVLINK_PORT}"]
             if self.autopilot and name == "mavlink":
                 argv += ["--connection", f"udpin:127.0.0.1:{SIM_MAVLINK_PORT}"]
+            if name == "record":
+                argv += self.record_args
             if name == "sim" and self.args.exit_after:
                 argv += ["--exit-after"]
                 if self.run_dir:
@@ -122,6 +129,24 @@ class Launcher:
             child = Child(name, argv, self.child_env(), log_path)
             child.start()
             self.children.append(child)
+            if name == "record":
+                self._wait_live(name, child)
+
+    def _wait_live(self, name: str, child: Child, timeout_s: float = 20.0) -> None:
+        """Until the service's liveliness token shows (or it dies): the recorder is up
+        before the sim starts the episode."""
+        from foam_common.bus import live_services
+        from foam_common.config import ZenohConfig
+
+        session = open_session(ZenohConfig(mode="client", connect=(self.endpoint,)))
+        try:
+            end = time.monotonic() + timeout_s
+            while time.monotonic() < end and child.proc and child.proc.poll() is None:
+                if name in live_services(session, Keys(self.cfg.vehicle_id), 0.5):
+                    return
+            log.warning("%s not live after %.0f s; starting the others anyway", name, timeout_s)
+        finally:
+            session.close()
 
     def watch(self) -> int:
         """Until Ctrl-C, or the sim exits with --exit-after: its status is ours."""
@@ -205,6 +230,10 @@ def add_up_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
     p.add_argument("--run-dir", help="write logs and results here")
     p.add_argument("--exit-after", action="store_true", default=demo,
                    help="stop everything when the sim's episode ends")
+    p.add_argument("--record", metavar="FILE.mcap",
+                   help="record the flight (foam-record; open it in Foxglove, or foam replay)")
+    p.add_argument("--view", action="store_true",
+                   help="serve the live Foxglove view on ws://127.0.0.1:8765 (foam-record)")
     p.add_argument("--log-level", default="INFO")
 
 

@@ -19,6 +19,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "goto": ("foam_cli.bus_tools", "publish a goal"),
     "status": ("foam_cli.bus_tools", "list live services with their counters"),
     "echo": ("foam_cli.bus_tools", "print the decoded messages on a key"),
+    "replay": ("foam_cli.replay", "republish a recorded flight (MCAP) on its keys"),
+    "view": ("foam_cli.view", "the live Foxglove view of the running flight (ws://...:8765)"),
     "doctor": ("foam_cli.doctor", "check the bus, autopilot, lidar, camera and clocks before "
                                   "a flight"),
 }

@@ -181,6 +181,14 @@ class Latest(Generic[T]):
             return self._arrived_ns
 
 
+def _in_order(callback: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback:
+    """Run a subscriber's callback on the thread that receives the data. zenoh-python's
+    default runs each subscriber's callbacks on a thread of its own, so samples on two
+    keys could be handled in another order than they arrived: a planner could see a tick's
+    state before that tick's occupancy. Our callbacks only decode and store."""
+    return zenoh.handlers.Callback(callback, indirect=False)
+
+
 class Bus:
     """A session plus the declarations of one program, undeclared together on close."""
 
@@ -228,7 +236,15 @@ class Bus:
                 self.counters.add("handler_errors")
                 logging.getLogger(f"foam.{self.service}").exception("handler for %s failed", key)
 
-        self._decls.append(self.session.declare_subscriber(key, callback))
+        self._decls.append(self.session.declare_subscriber(key, _in_order(callback)))
+
+    def subscribe_raw(self, key_expr: str, on_sample: Callable[[str, bytes, int], None]) -> None:
+        """Every sample on ``key_expr`` undecoded: (key, payload, arrival ns). For tools
+        that keep envelopes as they are (the recorder); the callback must not block."""
+        def callback(sample: zenoh.Sample) -> None:
+            on_sample(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+
+        self._decls.append(self.session.declare_subscriber(key_expr, _in_order(callback)))
 
     def latest(self, key: str, cls: type[T]) -> Latest[T]:
         slot: Latest[T] = Latest()
@@ -275,6 +291,11 @@ class Publisher:
 
     def put(self, msg: Any) -> None:
         self._pub.put(encode(msg))
+        self._counters.add("published")
+
+    def put_raw(self, payload: bytes) -> None:
+        """An envelope already encoded (a replay of what was received)."""
+        self._pub.put(payload)
         self._counters.add("published")
 
     @property

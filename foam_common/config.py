@@ -277,6 +277,21 @@ class BridgeConfig:
     replay_rate: float = opt(1.0, "replay speed (0 = as fast as possible)", lo=0.0, hi=1000.0)
 
 
+@dataclass(frozen=True)
+class RecordConfig:
+    file: str = opt("", "MCAP file the recorder writes ('' = none); {time} becomes the start "
+                    "time, e.g. flights/{time}.mcap")
+    view: bool = opt(False, "serve the live Foxglove WebSocket view")
+    host: str = opt("127.0.0.1", "the view's address (0.0.0.0 lets a ground station in)")
+    port: int = opt(8765, "the view's port", lo=1, hi=65535)
+    keys: str = opt("foam/**", "key expression recorded")
+    queue: int = opt(4000, "envelopes waiting to be written; beyond, new ones are dropped and "
+                     "counted (the recorder never slows the flight path)", lo=10, hi=1_000_000)
+    jpeg_quality: int = opt(80, "the viewed image's JPEG quality", lo=10, hi=100)
+    chunk_kb: int = opt(256, "MCAP chunk size: a killed recorder loses at most its last chunk",
+                        lo=16, hi=65536)
+
+
 SECTIONS: dict[str, type] = {
     "zenoh": ZenohConfig,
     "camera": CameraConfig,
@@ -284,6 +299,7 @@ SECTIONS: dict[str, type] = {
     "planner": PlannerConfig,
     "sim": SimConfig,
     "bridge": BridgeConfig,
+    "record": RecordConfig,
 }
 
 
@@ -296,6 +312,7 @@ class FoamConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     bridge: BridgeConfig = field(default_factory=BridgeConfig)
+    record: RecordConfig = field(default_factory=RecordConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

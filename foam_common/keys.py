@@ -93,3 +93,4 @@ class SimKeys:
     clock = "foam/sim/clock"
     episode_control = "foam/sim/episode/control"
     episode_result = "foam/sim/episode/result"
+    episode_started = "foam/sim/episode/started"  # an EpisodeControl "reset": which world

@@ -29,7 +29,7 @@ import zenoh
 from foam_common import messages as m
 from foam_common.bus import query_status
 from foam_common.keys import SimKeys
-from foam_common.runtime import NS_PER_S
+from foam_common.runtime import NS_PER_S, now_ns
 from foam_common.service import Service, service_main
 from sim.episode import Episode
 from sim.worlds import build_world
@@ -83,6 +83,7 @@ class SimService(Service):
         self.goal_out = self.bus.publisher(k.goal, lossless=True)  # once per episode
         self.clock_out = self.bus.publisher(SimKeys.clock)
         self.result_out = self.bus.publisher(SimKeys.episode_result)
+        self.started_out = self.bus.publisher(SimKeys.episode_started, lossless=True)
         self.bus.subscribe(k.camera_occupancy, m.SectorOccupancy,
                            lambda o, t: a.update(camera_ns=max(a.camera_ns, o.stamp_ns)))
         self.bus.subscribe(k.lidar_occupancy, m.SectorOccupancy,
@@ -134,7 +135,14 @@ class SimService(Service):
         self._goal_sent = False
         self._goal_sent_to_planner = False
         self._wall0 = time.monotonic()
+        self._started = m.EpisodeControl(now_ns(), self.episodes_done + 1, "reset", world_name,
+                                         seed, speed, world.altitude_m)
         self.mode.set("waiting", "for the services")
+
+    def _send_goal(self, ep: Episode) -> None:
+        """The episode's goal, after saying which episode it is (a recorder draws its world)."""
+        self.started_out.put(self._started)
+        self.goal_out.put(ep.goal())
 
     def _wait_for_services(self) -> bool:
         """Before the first tick: the planner must be up (perception is optional)."""
@@ -187,7 +195,7 @@ class SimService(Service):
         if not self._goal_sent:
             self._wait_for_services()
             self._goal_sent = True
-            self.goal_out.put(ep.goal())
+            self._send_goal(ep)
             self.mode.set("flying")
         timeout = self.cfg.sim.lockstep_timeout_s
         a = self.answers
@@ -252,7 +260,7 @@ class SimService(Service):
         ep.lidar_on = self.scan_out.has_subscribers
         if not self._goal_sent_to_planner and {"planner", "mavlink"} <= self.answers.alive:
             self._goal_sent_to_planner = True
-            self.goal_out.put(ep.goal())
+            self._send_goal(ep)
         image, scan = ep.sensors()
         if image is not None:
             self.image_out.put(image)

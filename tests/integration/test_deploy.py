@@ -180,7 +180,9 @@ def test_the_simulated_mission_runs_from_the_compose_commands(router_endpoint, t
         assert any(c.speed_m_s > 0.5 for c in commands)
         # PX4 offboard while it flies (the faster planner can arrive before the services are
         # all checked healthy; what the autopilot does after arrival is not under test here)
-        assert any(st.mode == "OFFBOARD" for st in states)
+        # (the bridge asks for it after 1.2 s of streaming; the heartbeat tells at 1 Hz)
+        assert wait_for(lambda: any(st.mode == "OFFBOARD" for st in states), 20), \
+            sorted({st.mode for st in states})
     finally:
         bus.close()
         # AND every service stops cleanly on SIGTERM within compose's grace period
