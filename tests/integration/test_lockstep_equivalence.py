@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import multiprocessing
+
 import numpy as np
 import pytest
 
@@ -14,14 +16,25 @@ from tests.integration.procs import Procs, run_sim
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
+def burn_cpu() -> None:
+    while True:
+        pass
+
+
 @pytest.mark.parametrize("world, seed", [("pole", 0), ("forest", 2)])
 def test_services_and_inproc_fly_the_same_trajectory(router_endpoint, tmp_path, world, seed):
     # a lockstep wait that times out (a loaded machine) would break the equality: be patient
     overrides = ["sim.t_max_s=20", "sim.lockstep_timeout_s=20"]
-    with Procs(router_endpoint, tmp_path, overrides) as procs:
-        for name in ("camera", "lidar", "planner"):
-            procs.start(name)
-        record = run_sim(procs, world, seed, tmp_path / "result.json")
+    # ... and load the machine: the equality must not depend on who gets the CPU first
+    burner = multiprocessing.Process(target=burn_cpu, daemon=True)
+    burner.start()
+    try:
+        with Procs(router_endpoint, tmp_path, overrides) as procs:
+            for name in ("camera", "lidar", "planner"):
+                procs.start(name)
+            record = run_sim(procs, world, seed, tmp_path / "result.json")
+    finally:
+        burner.kill()
     services_traj = np.array(record["trajectory"])
 
     cfg = load_config(overrides=[*overrides, f"sim.world={world}", f"sim.world_seed={seed}"],
@@ -33,13 +46,8 @@ def test_services_and_inproc_fly_the_same_trajectory(router_endpoint, tmp_path, 
     ep.close()
 
     assert record["result"]["outcome"] == result.outcome
-    # Identical to the last bit on an idle machine. Under load the two part: the planner can
-    # take a tick's state before that tick's camera occupancy has reached it (the sim waits
-    # for the camera's answer, not for the planner to have it), and since the metric camera
-    # steers (issue 13) a tick-late camera moves the path within the first second. The
-    # lockstep handshake of issue 16 is the fix; until then: the same outcome, the same
-    # start (the first 0.2 s, before the first camera-driven decision matters) and a similar
-    # flight.
-    first = 6  # ticks at 30 Hz
-    np.testing.assert_allclose(services_traj[:first, 1:4], inproc_traj[:first, 1:4], atol=0.01)
-    assert len(services_traj) == pytest.approx(len(inproc_traj), rel=0.3)
+    # Identical to the last bit, under load. This held only on an idle machine while
+    # zenoh-python ran each subscriber's callbacks on a thread of its own: a planner could
+    # take a tick's state before that tick's camera occupancy (foam_common.bus._in_order).
+    assert services_traj.shape == inproc_traj.shape
+    np.testing.assert_array_equal(services_traj[:, 1:], inproc_traj[:, 1:])
