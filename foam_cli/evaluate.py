@@ -64,6 +64,19 @@ def parse_list(text: str, allowed: list[str], what: str) -> list[str]:
     return items
 
 
+def recordings_table(episodes: list[dict]) -> str:
+    """The recorded episodes, linked, failures first: a failed seed opens in Foxglove."""
+    rows = sorted((e for e in episodes if e.get("recording")),
+                  key=lambda e: (e["outcome"] == "success", e["key"]))
+    if not rows:
+        return ""
+    out = ["", "## Recordings", "", "| world | speed [m/s] | planner | seed | outcome | file |",
+           "|---|---|---|---|---|---|"]
+    out += [f"| {e['world']} | {e['speed_m_s']:g} | {e['planner']} | {e['seed']} | "
+            f"{e['outcome']} | [{e['recording']}](recordings/{e['recording']}) |" for e in rows]
+    return "\n".join(out) + "\n"
+
+
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--world", "--worlds", dest="worlds", default="forest",
                    help=f"comma-separated: {', '.join(BUILDERS)} or world files")
@@ -80,6 +93,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="sensor faults in every episode: lidar-loss, camera-loss or "
                         "camera-freeze at a time, e.g. lidar-loss@3s")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
+    p.add_argument("--record", choices=["failures", "all"],
+                   help="write an MCAP per failed (or every) episode to OUT/recordings/: open "
+                        "it in Foxglove, or foam replay it")
     p.add_argument("--out", required=True, help="output folder (resumes if it exists)")
 
 
@@ -101,8 +117,12 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"foam evaluate: {exc}") from None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    tasks = [Task(w, v, p, s, tuple(overrides), args.transport) for w in worlds
-             for v in speeds for p in planners for s in seeds]
+    record_dir = out / "recordings"
+    if args.record:
+        record_dir.mkdir(exist_ok=True)
+    tasks = [Task(w, v, p, s, tuple(overrides), args.transport, args.record or "",
+                  str(record_dir)) for w in worlds for v in speeds for p in planners
+             for s in seeds]
     started = time.monotonic()
     ok = {"n": 0, "s": 0}
 
@@ -127,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
                        f"{platform.python_implementation()} {platform.python_version()}",
             "wall_time_s": round(time.monotonic() - started, 1)}
     (out / "results.json").write_text(json.dumps({"meta": meta, "cells": cells}, indent=1))
-    (out / "results.md").write_text(markdown_table(cells))
+    (out / "results.md").write_text(markdown_table(cells) + recordings_table(episodes))
     pictures(episodes, cells, out)
     print(markdown_table(cells))
     print(f"results: {out / 'results.json'}, {out / 'results.md'}, pictures in {out}")

@@ -24,10 +24,17 @@ class Task:
     seed: int
     overrides: tuple[str, ...] = ()
     transport: str = "inproc"
+    record: str = ""  # "", "failures" or "all": an MCAP per (failed) episode in record_dir
+    record_dir: str = ""
 
     @property
     def key(self) -> str:
         return f"{self.world}|{self.speed_m_s:g}|{self.planner}|{self.seed}"
+
+    @property
+    def recording(self) -> Path:
+        name = f"{Path(self.world).stem}-{self.speed_m_s:g}-{self.planner}-{self.seed}.mcap"
+        return Path(self.record_dir) / name
 
     def config(self) -> FoamConfig:
         return load_config(overrides=self.all_overrides(), env={})
@@ -56,6 +63,12 @@ def run_task(task: Task) -> dict:
             continue
         out[k] = v if not (isinstance(v, float) and math.isinf(v)) else None
     out["trajectory"] = [[round(x, 2), round(y, 2)] for x, y in xy[::TRAJECTORY_EVERY]]
+    if task.record:
+        keep = task.record == "all" or out["outcome"] != "success"
+        if keep and task.recording.exists():
+            out["recording"] = task.recording.name
+        else:
+            task.recording.unlink(missing_ok=True)
     return out
 
 
@@ -68,11 +81,20 @@ def _run_inproc(task: Task) -> tuple[dict, list[tuple[float, float]]]:
     camera, lidar = sensors_used(cfg)
     ep = Episode(build_world(task.world, task.seed), cfg.sim, camera=camera, lidar=lidar,
                  hfov_deg=cfg.camera.hfov_deg)
+    recording = None
+    if task.record:
+        from services.recorder.view import EpisodeRecording
+
+        recording = EpisodeRecording(str(task.recording), cfg.vehicle_id,
+                                     math.radians(cfg.camera.hfov_deg), cfg.record.jpeg_quality,
+                                     cfg.record.chunk_kb)
     try:
-        r = Pipeline(cfg).run(ep)
+        r = Pipeline(cfg).run(ep, tap=recording.tap if recording else None)
         return dict(r.__dict__), [(s.x_m, s.y_m) for s in ep.trace.samples]
     finally:
         ep.close()
+        if recording is not None:
+            recording.close()
 
 
 def _run_over_zenoh(task: Task) -> tuple[dict, list[tuple[float, float]]]:
@@ -94,8 +116,11 @@ def _run_over_zenoh(task: Task) -> tuple[dict, list[tuple[float, float]]]:
     router = open_session(router_config([endpoint]))
     env = {**os.environ, "FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": endpoint}
     sets = [a for o in task.all_overrides() for a in ("--set", o)]
-    names = [n for n, on in (("camera", camera), ("lidar", lidar), ("planner", True)) if on]
-    procs = [subprocess.Popen([*console_script(f"foam-{n}"), *sets, "--log-level", "WARNING"],
+    names = [n for n, on in (("record", bool(task.record)), ("camera", camera), ("lidar", lidar),
+                              ("planner", True)) if on]
+    record = ["--out", str(task.recording)]
+    procs = [subprocess.Popen([*console_script(f"foam-{n}"), *sets, "--log-level", "WARNING",
+                               *(record if n == "record" else [])],
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
              for n in names]
     try:

@@ -16,10 +16,9 @@ import queue
 import time
 
 import foxglove
-from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from foam_common.service import Service, service_main
-from services.recorder.view import FoxgloveView
+from services.recorder.view import FoxgloveView, open_mcap
 
 DRAIN_S = 0.05  # the main loop writes for this long, then turns (status, watchdog)
 
@@ -49,10 +48,7 @@ class RecorderService(Service):
         c = self.cfg.record
         self.ctx = foxglove.Context()
         self.path = recording_path(c.file) if c.file else ""
-        self.writer = foxglove.open_mcap(
-            self.path, allow_overwrite=True, context=self.ctx,
-            writer_options=MCAPWriteOptions(compression=MCAPCompression.Zstd,
-                                            chunk_size=c.chunk_kb * 1024)) if self.path else None
+        self.writer = open_mcap(self.path, self.ctx, c.chunk_kb) if self.path else None
         self.server = foxglove.start_server(name=f"foam {self.cfg.vehicle_id}", host=c.host,
                                             port=c.port, context=self.ctx) if c.view else None
         self.view = FoxgloveView(self.ctx, self.cfg.vehicle_id,

@@ -27,9 +27,10 @@ import foxglove
 import numpy as np
 from foxglove import channels as fc
 from foxglove import messages as fm
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from foam_common import messages as m
-from foam_common.codec import DecodeError, decode
+from foam_common.codec import DecodeError, decode, encode
 from foam_common.keys import Keys, SimKeys
 from services.recorder import core
 
@@ -38,6 +39,13 @@ log = logging.getLogger(__name__)
 ENVELOPE_ENCODING = "msgpack"  # the raw channels: FOAM's wire envelope, unchanged
 SCHEMA_ENCODING = "foam"  # the envelope describes itself ({"v", "type", fields})
 PATH_PERIOD_NS = 200_000_000  # the path line at 5 Hz is plenty for a viewer
+
+
+def open_mcap(path: str, context: foxglove.Context, chunk_kb: int) -> foxglove.MCAPWriter:
+    """An MCAP sink for ``context``: zstd chunks of ``chunk_kb``, so a killed writer loses
+    at most its last chunk."""
+    return foxglove.open_mcap(path, allow_overwrite=True, context=context, writer_options=(
+        MCAPWriteOptions(compression=MCAPCompression.Zstd, chunk_size=chunk_kb * 1024)))
 
 
 def _time(ns: int) -> fm.Timestamp:
@@ -278,3 +286,21 @@ class FoxgloveView:
         self.world.log(fm.SceneUpdate(entities=[fm.SceneEntity(
             timestamp=_time(t), frame_id="world", id="world", cylinders=cylinders, cubes=cubes,
             spheres=[goal])]), log_time=t)
+
+
+class EpisodeRecording:
+    """One in-process episode to an MCAP file (``foam evaluate --record``): the envelopes the
+    services would have put on the bus, on their keys, at sim time, with the same views."""
+
+    def __init__(self, path: str, vehicle_id: str, hfov_rad: float, jpeg_quality: int = 80,
+                 chunk_kb: int = 256) -> None:
+        self.path = path
+        self.ctx = foxglove.Context()
+        self.writer = open_mcap(path, self.ctx, chunk_kb)
+        self.view = FoxgloveView(self.ctx, vehicle_id, hfov_rad, jpeg_quality)
+
+    def tap(self, key: str, msg: Any) -> None:
+        self.view.envelope(key, encode(msg), msg.stamp_ns)
+
+    def close(self) -> None:
+        self.writer.close()

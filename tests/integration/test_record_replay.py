@@ -198,3 +198,18 @@ def test_the_live_view_serves_scan_and_image_to_a_foxglove_client(tmp_path):
     assert image.format == "jpeg" and frame.shape == (240, 320)
     assert decision["mode"] in m.PLANNER_MODES and len(decision["fused_occupancy"]) == 9
     flight.join(120)
+
+
+def test_evaluate_records_the_failed_episodes_and_links_them(tmp_path):
+    out = tmp_path / "eval"
+    r = subprocess.run([FOAM, "evaluate", "--world", "pole", "--seeds", "1", "--planners",
+                        "straight,foam", "--workers", "1", "--record", "failures", "--out",
+                        str(out)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    files = sorted(p.name for p in (out / "recordings").iterdir())
+    assert files == ["pole-4.5-straight-0.mcap"]  # the collision; the success left none
+    assert "[pole-4.5-straight-0.mcap](recordings/pole-4.5-straight-0.mcap)" in \
+        (out / "results.md").read_text()
+    result = recorded(out / "recordings" / files[0], "foam/sim/episode/result")
+    assert [x.outcome for x in result] == ["collision"]
+    assert channels(out / "recordings" / files[0])["/world"][2] == 1  # the pole, drawn
