@@ -17,7 +17,7 @@ x-foam: &foam
     context: .
     dockerfile: deploy/docker/Dockerfile
     args:
-      EXTRAS: sim
+      EXTRAS: sim,view
   restart: on-failure
   stop_signal: SIGTERM
   stop_grace_period: 10s
@@ -92,6 +92,24 @@ services:
     environment:
       <<: *env
       FOAM_SERVICE: mavlink
+
+  # ------------------------------------------------ seeing and recording (profile record)
+  # COMPOSE_PROFILES=sim,record docker compose up: every message to runs/recordings/ and the
+  # live Foxglove view on ws://localhost:8765 (layout: deploy/foxglove/foam.json)
+
+  record:
+    <<: *foam
+    profiles: [record]
+    command: ["foam-record", "--config", "/etc/foam/sim.toml", "--view",
+              "--set", "record.host=0.0.0.0", "--out", "/recordings/{time}.mcap"]
+    ports:
+      - "8765:8765"
+    volumes:
+      - ./deploy/config:/etc/foam:ro
+      - ./runs/recordings:/recordings
+    environment:
+      <<: *env
+      FOAM_SERVICE: record
 
   # ------------------------------------------------ the real vehicle (profile vehicle)
 

@@ -16,6 +16,9 @@ rate), all wall-clock stamped.
   (client -> router -> client), against ``inproc_ms`` for the same encode + decode in one
   process.
 - ``command_age_ms_max``: the oldest perception behind any command.
+- ``rec_e2e_ms_p50`` / ``p99`` (``--recorder``): the same end to end with foam-record
+  writing every message (images included) to an MCAP file beside the services, run after
+  the plain one; ``rec_e2e_p50_ratio`` is the recorder's cost on the flight path.
 - ``bridge_ms_p50`` / ``p99``: a VelocityCommand published -> the matching
   SET_POSITION_TARGET_LOCAL_NED bytes on the MAVLink link, with foam-mavlink between a
   Zenoh publisher here and a stand-in autopilot here (heartbeats and telemetry on UDP).
@@ -79,11 +82,14 @@ def zenoh_hop(endpoint: str, n: int = 300) -> dict:
             "inproc_ms_p50": percentile(inproc, 50), "image_bytes": len(encode(img))}
 
 
-def end_to_end(endpoint: str, seconds: float) -> dict:
+def end_to_end(endpoint: str, seconds: float, record_to: str | None = None) -> dict:
     env = {**os.environ, "FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": endpoint}
     bindir = Path(sys.executable).parent
     procs = [subprocess.Popen([str(bindir / f"foam-{s}"), "--log-level", "WARNING"], env=env)
              for s in ("camera", "lidar", "planner")]
+    if record_to:
+        procs.append(subprocess.Popen([str(bindir / "foam-record"), "--out", record_to,
+                                       "--log-level", "WARNING"], env=env))
     cfg = load_config(overrides=[f"zenoh.connect={endpoint}"], env={})
     bus = Bus.open(cfg, "bench")
     k = bus.keys
@@ -195,11 +201,20 @@ def main() -> None:
     p.add_argument("--json")
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--endpoint", default="tcp/127.0.0.1:17999")
+    p.add_argument("--recorder", action="store_true",
+                   help="also run end to end with foam-record writing everything")
     args = p.parse_args()
     router = open_session(router_config([args.endpoint]))
     try:
         out = {**zenoh_hop(args.endpoint), **end_to_end(args.endpoint, args.seconds),
                **bridge(args.endpoint)}
+        if args.recorder:
+            import tempfile
+
+            with tempfile.TemporaryDirectory() as tmp:
+                rec = end_to_end(args.endpoint, args.seconds, f"{tmp}/bench.mcap")
+            out.update({f"rec_{k}": v for k, v in rec.items()})
+            out["rec_e2e_p50_ratio"] = round(rec["e2e_ms_p50"] / out["e2e_ms_p50"], 3)
     finally:
         router.close()
     report(out, args.json)

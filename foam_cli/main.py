@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "status": ("foam_cli.bus_tools", "list live services with their counters"),
     "echo": ("foam_cli.bus_tools", "print the decoded messages on a key"),
     "replay": ("foam_cli.replay", "republish a recorded flight (MCAP) on its keys"),
+    "render": ("foam_cli.render", "draw a recording's panels (camera, scene, plots) to a PNG"),
     "view": ("foam_cli.view", "the live Foxglove view of the running flight (ws://...:8765)"),
     "doctor": ("foam_cli.doctor", "check the bus, autopilot, lidar, camera and clocks before "
                                   "a flight"),

@@ -292,6 +292,20 @@ class RecordConfig:
                         lo=16, hi=65536)
 
 
+@dataclass(frozen=True)
+class RosConfig:
+    domain_id: int = opt(0, "ROS_DOMAIN_ID of the ROS 2 graph mirrored into", lo=0, hi=232)
+    namespace: str = opt("", "the mirror node's namespace ('' = the root)")
+    node_name: str = opt("foam", "the mirror node's name, as ros2 node list shows it")
+    scan_topic: str = opt("/scan", "sensor_msgs/LaserScan")
+    image_topic: str = opt("/camera/image/compressed", "sensor_msgs/CompressedImage")
+    odom_topic: str = opt("/odom", "nav_msgs/Odometry")
+    cmd_topic: str = opt("/foam/cmd_vel", "geometry_msgs/TwistStamped: the planner's command")
+    plain_keys: bool = opt(True, "also publish on the topic names alone (zenoh-bridge-ros2dds)")
+    jpeg_quality: int = opt(80, "JPEG quality of mirrored raw images", lo=10, hi=100)
+    image_hz: float = opt(10.0, "rate of the mirrored image", lo=0.1, hi=240.0)
+
+
 SECTIONS: dict[str, type] = {
     "zenoh": ZenohConfig,
     "camera": CameraConfig,
@@ -300,6 +314,7 @@ SECTIONS: dict[str, type] = {
     "sim": SimConfig,
     "bridge": BridgeConfig,
     "record": RecordConfig,
+    "ros": RosConfig,
 }
 
 
@@ -313,6 +328,7 @@ class FoamConfig:
     sim: SimConfig = field(default_factory=SimConfig)
     bridge: BridgeConfig = field(default_factory=BridgeConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
+    ros: RosConfig = field(default_factory=RosConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -34,6 +34,16 @@ def enu_from_flu(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarra
     ])
 
 
+def quaternion_xyzw(roll_rad: float, pitch_rad: float, yaw_rad: float
+                    ) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of the same rotation as :func:`enu_from_flu` (ROS's and Foxglove's order)."""
+    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
+    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
+
+
 @dataclass(frozen=True)
 class Pose:
     """Where the vehicle was at ``stamp_ns``: ENU position and FLU attitude."""

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Install FOAM on the vehicle's computer (a Jetson with JetPack's Python 3, or any Linux):
-# a venv in /opt/foam/venv without the sim extras, the systemd units, the udev rule,
+# a venv in /opt/foam/venv without the sim extras (with the recorder's), the systemd units, the udev rule,
 # /etc/foam/foam.toml (the paper's vehicle) and the onboard router's Zenoh config.
 #
 #   sudo deploy/jetson/install.sh            then edit /etc/foam/foam.toml, and
@@ -18,6 +18,8 @@ UNITDIR="${UNITDIR:-/etc/systemd/system}"
 UDEVDIR="${UDEVDIR:-/etc/udev/rules.d}"
 PYTHON="${PYTHON:-python3}"
 PIP_ARGS="${PIP_ARGS:-}"
+# view: foam-record (foam@record, off unless enabled) and foam replay; EXTRAS= for none
+EXTRAS="${EXTRAS-view}"
 
 "$PYTHON" - <<'PY' || { echo "install.sh: FOAM needs Python >= 3.10" >&2; exit 1; }
 import sys
@@ -33,7 +35,7 @@ install -d "$DESTDIR$PREFIX" "$DESTDIR$PREFIX/doc" "$DESTDIR$ETC/zenoh" "$DESTDI
            "$DESTDIR$UDEVDIR"
 "$PYTHON" -m venv "$DESTDIR$PREFIX/venv"
 # shellcheck disable=SC2086  # PIP_ARGS is a list of flags
-"$DESTDIR$PREFIX/venv/bin/python" -m pip install --quiet $PIP_ARGS "$SRC"
+"$DESTDIR$PREFIX/venv/bin/python" -m pip install --quiet $PIP_ARGS "$SRC${EXTRAS:+[$EXTRAS]}"
 
 # configuration: never overwrite what the operator has edited
 if [ ! -e "$DESTDIR$ETC/foam.toml" ]; then

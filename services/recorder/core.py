@@ -27,17 +27,6 @@ WEDGE_RANGE_M = 6.0  # how far a sector wedge is drawn ahead of the vehicle
 WEDGE_STEPS = 4  # arc segments per wedge
 
 
-def quaternion_from_rpy(roll_rad: float, pitch_rad: float, yaw_rad: float
-                        ) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of ``R = Rz(yaw) Ry(pitch) Rx(roll)``, as
-    :func:`foam_common.frames.enu_from_flu`."""
-    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
-    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
-    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
-    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
-
-
 def occupancy_rgba(occupancy: float, blocked: bool = False, alpha: float = 0.45
                    ) -> tuple[float, float, float, float]:
     """Green (free) through yellow to red (occupied); blocked sectors full red."""

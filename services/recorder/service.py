@@ -41,8 +41,11 @@ class RecorderService(Service):
                              "and/or --view (record.view)")
         if c.file:
             folder = os.path.dirname(os.path.abspath(recording_path(c.file)))
-            if not os.path.isdir(folder):
-                raise SystemExit(f"record.file = {c.file!r}: the folder {folder} does not exist")
+            try:
+                os.makedirs(folder, exist_ok=True)
+            except OSError as exc:
+                raise SystemExit(f"record.file = {c.file!r}: cannot make the folder {folder}: "
+                                 f"{exc.strerror}") from None
 
     def setup(self) -> None:
         c = self.cfg.record

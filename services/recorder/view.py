@@ -31,6 +31,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from foam_common import messages as m
 from foam_common.codec import DecodeError, decode, encode
+from foam_common.frames import quaternion_xyzw
 from foam_common.keys import Keys, SimKeys
 from services.recorder import core
 
@@ -210,7 +211,7 @@ class FoxgloveView:
     def _state(self, s: m.VehicleState, t: int) -> None:
         self._yaw = s.yaw_rad
         stamp = _time(s.stamp_ns)
-        q = core.quaternion_from_rpy(s.roll_rad, s.pitch_rad, s.yaw_rad)
+        q = quaternion_xyzw(s.roll_rad, s.pitch_rad, s.yaw_rad)
         pos = s.position_enu_m
         self.tf.log(fm.FrameTransforms(transforms=[
             fm.FrameTransform(timestamp=stamp, parent_frame_id="world", child_frame_id="base_link",
@@ -242,7 +243,7 @@ class FoxgloveView:
             fm.Point3(x=p[0], y=p[1], z=p[2]) for p in pts])
             for pts, rgba in core.sector_wedges(d.fused_occupancy, d.blocked, self.hfov)]
         course = cmd.course_rad - self._yaw  # the command is ENU; the wedges ride base_link
-        arrow = fm.ArrowPrimitive(pose=_pose(q=core.quaternion_from_rpy(0, 0, course)),
+        arrow = fm.ArrowPrimitive(pose=_pose(q=quaternion_xyzw(0, 0, course)),
                                   shaft_length=max(0.5, cmd.speed_m_s), shaft_diameter=0.08,
                                   head_length=0.4, head_diameter=0.25,
                                   color=_color((1.0, 1.0, 1.0, 0.9)))
@@ -273,11 +274,11 @@ class FoxgloveView:
             mid = (limb.x_m + 0.5 * limb.length_m * math.cos(limb.yaw_rad),
                    limb.y_m + 0.5 * limb.length_m * math.sin(limb.yaw_rad), limb.z_m)
             cylinders.append(fm.CylinderPrimitive(
-                pose=_pose(mid, core.quaternion_from_rpy(0.0, math.pi / 2, limb.yaw_rad)),
+                pose=_pose(mid, quaternion_xyzw(0.0, math.pi / 2, limb.yaw_rad)),
                 color=_color(bark), bottom_scale=1.0, top_scale=1.0,
                 size=fm.Vector3(x=2 * limb.radius_m, y=2 * limb.radius_m, z=limb.length_m)))
         cubes = [fm.CubePrimitive(
-            pose=_pose((b.x_m, b.y_m, b.height_m / 2), core.quaternion_from_rpy(0, 0, b.yaw_rad)),
+            pose=_pose((b.x_m, b.y_m, b.height_m / 2), quaternion_xyzw(0, 0, b.yaw_rad)),
             size=fm.Vector3(x=b.size_x_m, y=b.size_y_m, z=b.height_m),
             color=_color(glass if b.lidar_transparent else brick)) for b in w.boxes]
         goal = fm.SpherePrimitive(pose=_pose((*w.goal_xy_m, w.altitude_m)),

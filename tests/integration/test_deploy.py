@@ -60,8 +60,9 @@ def local_command(service: dict, endpoint: str, devices: dict[str, str],
                   udp_port: int) -> tuple[list[str], dict[str, str]]:
     """The service's command and environment as they run here."""
     argv = [str(BIN / service["command"][0])]
+    mounts = [v.split(":")[1].rstrip("/") + "/" for v in service.get("volumes", [])]
     for a in service["command"][1:]:
-        if a.startswith("/etc/foam/"):
+        if any(a.startswith(dst) for dst in mounts):  # a path inside a bind mount
             a = str(host_path(a, service))
         a = devices.get(a, a)
         a = re.sub(r"^udpout:mavlink:\d+$", f"udpout:127.0.0.1:{udp_port}", a)

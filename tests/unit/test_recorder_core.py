@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from foam_common.frames import FLU_FROM_CAMERA, enu_from_flu
+from foam_common.frames import FLU_FROM_CAMERA, enu_from_flu, quaternion_xyzw
 from services.recorder import core
 
 
@@ -20,7 +20,7 @@ def matrix(q):
 
 @pytest.mark.parametrize("rpy", [(0.0, 0.0, 0.0), (0.1, -0.2, 2.5), (-0.4, 0.3, -1.0)])
 def test_the_viewed_attitude_is_the_states(rpy):
-    np.testing.assert_allclose(matrix(core.quaternion_from_rpy(*rpy)), enu_from_flu(*rpy),
+    np.testing.assert_allclose(matrix(quaternion_xyzw(*rpy)), enu_from_flu(*rpy),
                                atol=1e-12)
 
 
