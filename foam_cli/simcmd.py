@@ -22,6 +22,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--inproc", action="store_true",
                    help="run the cores in this process (no services, no Zenoh)")
     p.add_argument("--planner", default=None, help="with --inproc: foam | paper | ...")
+    p.add_argument("--record", metavar="FILE.mcap", help="record the episode (MCAP)")
+    p.add_argument("--view", action="store_true",
+                   help="serve the live Foxglove view (record.port, 8765) while it flies")
     add_session_args(p)
 
 
@@ -39,19 +42,36 @@ def run(args: argparse.Namespace) -> int:
 
         ep = Episode(build_world(cfg.sim.world, cfg.sim.world_seed), cfg.sim,
                      hfov_deg=cfg.camera.hfov_deg)
+        rec = None
+        if args.record or args.view:
+            import math
+
+            from services.recorder.view import EpisodeRecording
+
+            rec = EpisodeRecording(args.record or "", cfg.vehicle_id,
+                                   math.radians(cfg.camera.hfov_deg), cfg.record.jpeg_quality,
+                                   cfg.record.chunk_kb, cfg.record.port if args.view else 0)
         try:
-            result = Pipeline(cfg).run(ep)
+            result = Pipeline(cfg).run(ep, tap=rec.tap if rec else None)
             traj = np.array([[s.t_s, s.x_m, s.y_m, s.z_m, s.speed_m_s, s.yaw_rad]
                              for s in ep.trace.samples])
         finally:
             ep.close()
+            if rec is not None:
+                rec.close()
         r = result.__dict__
     else:
         from sim.service import SimService
 
         out = Path(tempfile.mkdtemp(prefix="foam-sim-")) / "result.json"
         args.exit_after, args.episodes, args.result_json = True, 1, str(out)
-        SimService(cfg, args).run()
+        recorder = _start_recorder(args) if args.record or args.view else None
+        try:
+            SimService(cfg, args).run()
+        finally:
+            if recorder is not None:
+                recorder.terminate()
+                recorder.wait(15)
         if not out.exists():
             raise SystemExit("foam sim: the episode did not finish")
         record = json.loads(out.read_text())
@@ -70,3 +90,24 @@ def run(args: argparse.Namespace) -> int:
                      list(coll) if coll else None)
         print(f"picture: {args.plot}")
     return 0 if r["outcome"] == "success" else 1
+
+
+def _start_recorder(args: argparse.Namespace):
+    """foam-record beside the episode, on the same bus, until it ends."""
+    import subprocess
+    import time
+
+    from foam_cli.launcher import console_script
+
+    argv = console_script("foam-record") + (["--out", args.record] if args.record else []) + \
+        (["--view"] if args.view else [])
+    for endpoint in args.connect or ():
+        argv += ["--connect", endpoint]
+    for flag in ("config", "vehicle_id", "mode"):
+        if getattr(args, flag):
+            argv += [f"--{flag.replace('_', '-')}", getattr(args, flag)]
+    for override in args.set:
+        argv += ["--set", override]
+    proc = subprocess.Popen(argv)
+    time.sleep(2.0)  # it must hear the episode start (the sim waits for its services too)
+    return proc

@@ -290,18 +290,24 @@ class FoxgloveView:
 
 
 class EpisodeRecording:
-    """One in-process episode to an MCAP file (``foam evaluate --record``): the envelopes the
-    services would have put on the bus, on their keys, at sim time, with the same views."""
+    """One in-process episode to an MCAP file and/or a live view (``foam evaluate --record``,
+    ``foam sim --inproc --record/--view``): the envelopes the services would have put on the
+    bus, on their keys, at sim time, with the same views."""
 
     def __init__(self, path: str, vehicle_id: str, hfov_rad: float, jpeg_quality: int = 80,
-                 chunk_kb: int = 256) -> None:
+                 chunk_kb: int = 256, view_port: int = 0) -> None:
         self.path = path
         self.ctx = foxglove.Context()
-        self.writer = open_mcap(path, self.ctx, chunk_kb)
+        self.writer = open_mcap(path, self.ctx, chunk_kb) if path else None
+        self.server = foxglove.start_server(name="foam sim", port=view_port, context=self.ctx) \
+            if view_port else None
         self.view = FoxgloveView(self.ctx, vehicle_id, hfov_rad, jpeg_quality)
 
     def tap(self, key: str, msg: Any) -> None:
         self.view.envelope(key, encode(msg), msg.stamp_ns)
 
     def close(self) -> None:
-        self.writer.close()
+        if self.writer is not None:
+            self.writer.close()
+        if self.server is not None:
+            self.server.stop()

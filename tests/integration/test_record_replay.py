@@ -213,3 +213,30 @@ def test_evaluate_records_the_failed_episodes_and_links_them(tmp_path):
     result = recorded(out / "recordings" / files[0], "foam/sim/episode/result")
     assert [x.outcome for x in result] == ["collision"]
     assert channels(out / "recordings" / files[0])["/world"][2] == 1  # the pole, drawn
+
+
+def layout_topics(layout: dict) -> set[str]:
+    """Every topic the layout's panels read."""
+    out: set[str] = set()
+    for panel in layout["configById"].values():
+        mode = panel.get("imageMode", {})
+        out |= {mode["imageTopic"]} if mode.get("imageTopic") else set()
+        out |= set(mode.get("annotations", {}))
+        out |= set(panel.get("topics", {}))
+        out |= {p["value"].split(".")[0] for p in panel.get("paths", [])}
+        for key in ("topicToRender", "topicPath"):
+            if panel.get(key):
+                out.add(panel[key].split(".")[0])
+    return out
+
+
+def test_the_foxglove_layout_reads_only_what_the_recorder_writes(lockstep_recording):
+    import json
+
+    layout = json.loads((Path(__file__).parents[2] / "deploy/foxglove/foam.json").read_text())
+    topics = layout_topics(layout)
+    assert {"/camera/image", "/lidar/scan", "/planner/sectors", "/vehicle/state"} <= topics
+    assert topics <= set(channels(lockstep_recording))
+    # every panel in the config is placed in the layout tree
+    placed = json.dumps(layout["layout"])
+    assert all(f'"{name}"' in placed for name in layout["configById"])

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-FORBIDDEN = {"zenoh", "msgpack", "pymavlink", "pybullet"}
+FORBIDDEN = {"zenoh", "msgpack", "pymavlink", "pybullet", "foxglove"}
 CORES = sorted(REPO.glob("services/*/core.py"))
 # the planner's and the camera's cores are split in pure modules beside them
 PURE = sorted({*CORES, *REPO.glob("services/planner/*.py"), REPO / "services/camera/depth.py"}
