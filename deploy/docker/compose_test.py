@@ -145,6 +145,14 @@ def build(base: str, tag: str, extras: str) -> float:
     return time.monotonic() - t0
 
 
+def sim_extras() -> str:
+    """The extras docker-compose.yml builds foam:sim with (its x-foam build args)."""
+    import yaml
+
+    compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+    return str(compose["x-foam"]["build"]["args"]["EXTRAS"])
+
+
 def image_mb(tag: str) -> float:
     out = run("docker", "image", "inspect", "--format", "{{.Size}}", tag, quiet=True)
     return int(out.stdout.strip()) / 1e6
@@ -248,7 +256,7 @@ def main() -> int:
     try:
         base = base_image()
         figures["base_image"] = base
-        for tag, extras in (("foam:sim", "sim"), ("foam:latest", "")):
+        for tag, extras in (("foam:sim", sim_extras()), ("foam:latest", "")):
             log(f"building {tag} (EXTRAS={extras or 'none'}) on {base}")
             figures[f"build_s {tag}"] = round(build(base, tag, extras), 1)
             figures[f"size_mb {tag}"] = round(image_mb(tag), 1)
