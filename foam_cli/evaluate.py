@@ -87,7 +87,13 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--transport", choices=["inproc", "zenoh"], default="inproc",
                    help="inproc: the cores in the evaluating processes; zenoh: the real "
                         "services as processes over an embedded router, per episode")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="parallel episodes (with --executor ray and an address: the cluster's "
+                        "CPUs instead)")
+    p.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help="local: processes on this machine; ray: a local Ray instance, or the "
+                        "Ray cluster at --address / RAY_ADDRESS (the cluster extra)")
+    p.add_argument("--address", help="a Ray cluster's address, e.g. ray://head:10001 or auto")
     p.add_argument("--camera", default=None, help="camera resolution, e.g. 320x240")
     p.add_argument("--fault", default="", metavar="KIND@Ts[,...]",
                    help="sensor faults in every episode: lidar-loss, camera-loss or "
@@ -137,15 +143,18 @@ def run(args: argparse.Namespace) -> int:
                          f" ~{eta / 60:.0f} min left ")
         sys.stdout.flush()
 
+    where = f"{args.workers} workers" if args.executor == "local" else \
+        f"Ray ({args.address or os.environ.get('RAY_ADDRESS') or f'local, {args.workers} CPUs'})"
     print(f"foam evaluate: {len(tasks)} episodes ({len(worlds)} worlds x {len(speeds)} speeds x "
-          f"{len(planners)} planners x {len(seeds)} seeds) on {args.workers} workers -> {out}")
-    episodes = run_all(tasks, out / "episodes.jsonl", args.workers, progress)
+          f"{len(planners)} planners x {len(seeds)} seeds) on {where} -> {out}")
+    episodes = run_all(tasks, out / "episodes.jsonl", args.workers, progress, args.executor,
+                       args.address)
     print()
     cells = aggregate(episodes)
     meta = {"command": shlex.join(["foam", *sys.argv[1:]]),
             "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
                        f"{platform.python_implementation()} {platform.python_version()}",
-            "wall_time_s": round(time.monotonic() - started, 1)}
+            "executor": args.executor, "wall_time_s": round(time.monotonic() - started, 1)}
     (out / "results.json").write_text(json.dumps({"meta": meta, "cells": cells}, indent=1))
     (out / "results.md").write_text(markdown_table(cells) + recordings_table(episodes))
     pictures(episodes, cells, out)

@@ -146,19 +146,48 @@ def _run_over_zenoh(task: Task) -> tuple[dict, list[tuple[float, float]]]:
     return record["result"], [(row[1], row[2]) for row in record["trajectory"]]
 
 
+EXECUTORS = ("local", "ray")
+
+
+def make_pool(executor: str, workers: int, address: str | None = None):
+    """A process pool with ``imap_unordered``: this machine's (spawned processes), or Ray's
+    (``ray.util.multiprocessing``: a local Ray instance, or the cluster at ``address`` /
+    ``RAY_ADDRESS``; each task is one episode, its seed in the task, so the results do not
+    depend on where it ran)."""
+    if executor == "local":
+        return mp.get_context("spawn").Pool(workers, maxtasksperchild=20)
+    if executor != "ray":
+        raise ValueError(f"executor {executor!r}: one of {', '.join(EXECUTORS)}")
+    try:
+        import ray
+        from ray.util.multiprocessing import Pool as RayPool
+    except ImportError:
+        raise SystemExit("foam evaluate --executor ray needs Ray: pip install 'foam[cluster]'"
+                         ) from None
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:  # a local instance sized to --workers
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    # on a cluster every CPU may take an episode; locally, --workers of them
+    return RayPool(processes=None if address else workers)
+
+
 def run_all(tasks: Sequence[Task], out_file: Path, workers: int,
-            on_done: Callable[[dict, int, int], None] | None = None) -> list[dict]:
+            on_done: Callable[[dict, int, int], None] | None = None,
+            executor: str = "local", address: str | None = None) -> list[dict]:
     """Run what ``out_file`` does not hold yet; append each episode as a JSON line."""
     done = load_episodes(out_file)
     have = {e["key"] for e in done}
     todo = [t for t in tasks if t.key not in have]
     total = len(tasks)
     with out_file.open("a") as f:
-        if workers <= 1:
+        if workers <= 1 and executor == "local":
             results: Iterable[dict] = map(run_task, todo)
             pool = None
         else:
-            pool = mp.get_context("spawn").Pool(workers, maxtasksperchild=20)
+            pool = make_pool(executor, workers, address)
             results = pool.imap_unordered(run_task, todo)
         try:
             for r in results:

@@ -78,3 +78,22 @@ def test_bad_input_is_refused_before_anything_runs(tmp_path, args, message):
     assert r.returncode != 0
     assert message in r.stderr
     assert not (tmp_path / "x" / "episodes.jsonl").exists()
+
+
+def test_a_sweep_on_a_local_ray_instance_gives_the_local_pools_results(tmp_path):
+    pytest.importorskip("ray")
+    sweep = ["--world", "pole", "--seeds", "3", "--planners", "lidar-only,straight",
+             "--workers", "2"]
+    out = {}
+    for executor in ("local", "ray"):
+        r = subprocess.run([FOAM, "evaluate", *sweep, "--executor", executor, "--out",
+                            str(tmp_path / executor)], capture_output=True, text=True,
+                           timeout=600)
+        assert r.returncode == 0, r.stdout[-1500:] + r.stderr[-1500:]
+        out[executor] = json.loads((tmp_path / executor / "results.json").read_text())
+    assert out["ray"]["meta"]["executor"] == "ray"
+    assert out["ray"]["cells"] == out["local"]["cells"]
+    episodes = {ex: sorted((json.loads(line)["key"], json.loads(line)["time_s"]) for line in
+                           (tmp_path / ex / "episodes.jsonl").read_text().splitlines())
+                for ex in out}
+    assert episodes["ray"] == episodes["local"] and len(episodes["ray"]) == 6
