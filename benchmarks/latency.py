@@ -10,12 +10,14 @@ rate), all wall-clock stamped.
 
 - ``e2e_ms_p50`` / ``e2e_ms_p99``: image stamp -> the first VelocityCommand whose
   perception includes that image (its ``source_stamp_ns`` reaches the image stamp),
-  measured at a subscriber here. It includes the wait for the next state (<= 10 ms at
-  100 Hz), since the planner decides once per state.
+  measured at a subscriber here, with ``planner.decide_on = any`` (the vehicle's setting).
 - ``zenoh_hop_ms_p50`` / ``p99``: one 307 kB image put -> delivered, through the router
   (client -> router -> client), against ``inproc_ms`` for the same encode + decode in one
   process.
 - ``command_age_ms_max``: the oldest perception behind any command.
+- ``state_e2e_ms_p50`` / ``p99``: the same with ``planner.decide_on = state`` (the planner
+  decides only on the next vehicle state, the lockstep behaviour), run after the default
+  (``any``: also on each new occupancy); ``e2e_p50_ratio_vs_state`` compares them.
 - ``rec_e2e_ms_p50`` / ``p99`` (``--recorder``): the same end to end with foam-record
   writing every message (images included) to an MCAP file beside the services, run after
   the plain one; ``rec_e2e_p50_ratio`` is the recorder's cost on the flight path.
@@ -82,10 +84,12 @@ def zenoh_hop(endpoint: str, n: int = 300) -> dict:
             "inproc_ms_p50": percentile(inproc, 50), "image_bytes": len(encode(img))}
 
 
-def end_to_end(endpoint: str, seconds: float, record_to: str | None = None) -> dict:
+def end_to_end(endpoint: str, seconds: float, record_to: str | None = None,
+               decide_on: str = "any") -> dict:
     env = {**os.environ, "FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": endpoint}
     bindir = Path(sys.executable).parent
-    procs = [subprocess.Popen([str(bindir / f"foam-{s}"), "--log-level", "WARNING"], env=env)
+    procs = [subprocess.Popen([str(bindir / f"foam-{s}"), "--log-level", "WARNING", "--set",
+                               f"planner.decide_on={decide_on}"], env=env)
              for s in ("camera", "lidar", "planner")]
     if record_to:
         procs.append(subprocess.Popen([str(bindir / "foam-record"), "--out", record_to,
@@ -208,6 +212,10 @@ def main() -> None:
     try:
         out = {**zenoh_hop(args.endpoint), **end_to_end(args.endpoint, args.seconds),
                **bridge(args.endpoint)}
+        # the old path beside it: decide only on the next vehicle state
+        on_state = end_to_end(args.endpoint, args.seconds, decide_on="state")
+        out.update({f"state_{k}": v for k, v in on_state.items()})
+        out["e2e_p50_ratio_vs_state"] = round(out["e2e_ms_p50"] / on_state["e2e_ms_p50"], 3)
         if args.recorder:
             import tempfile
 

@@ -84,6 +84,10 @@ class Launcher:
             self.overrides += [f"sim.speed_m_s={args.speed}"]
         if args.seed is not None:
             self.overrides.append(f"sim.world_seed={args.seed}")
+        if getattr(args, "realtime", False) or getattr(args, "autopilot", None):
+            # paced by the wall clock: decide as soon as perception answers (in lockstep the
+            # planner decides on the state, as the in-process pipeline does)
+            self.overrides.append("planner.decide_on=any")
         if getattr(args, "realtime", False):
             self.overrides.append("sim.lockstep=false")
         # refuse a bad configuration here, before any process starts

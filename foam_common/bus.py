@@ -139,19 +139,22 @@ def exit_on_config_error(fn: Callable[[], T]) -> T:
 class Latest(Generic[T]):
     """The newest decoded value on a key, with when it arrived. Thread-safe, non-blocking."""
 
-    def __init__(self) -> None:
+    def __init__(self, wake: threading.Event | None = None) -> None:
         self._lock = threading.Lock()
         self._value: T | None = None
         self._arrived_ns = 0
         self._version = 0
         self._taken = 0
         self.new = threading.Event()
+        self._wake = wake  # shared by several slots: wait for whichever changes first
 
     def put(self, value: T, arrived_ns: int) -> None:
         with self._lock:
             self._value, self._arrived_ns = value, arrived_ns
             self._version += 1
         self.new.set()
+        if self._wake is not None:
+            self._wake.set()
 
     def get(self) -> T | None:
         with self._lock:
@@ -246,8 +249,8 @@ class Bus:
 
         self._decls.append(self.session.declare_subscriber(key_expr, _in_order(callback)))
 
-    def latest(self, key: str, cls: type[T]) -> Latest[T]:
-        slot: Latest[T] = Latest()
+    def latest(self, key: str, cls: type[T], wake: threading.Event | None = None) -> Latest[T]:
+        slot: Latest[T] = Latest(wake)
         self.subscribe(key, cls, slot.put)
         return slot
 

@@ -203,6 +203,10 @@ class PlannerConfig:
     lidar_timeout_s: float = opt(0.4, "lidar occupancy older than this is stale", lo=0.01,
                                  hi=60.0)
     state_timeout_s: float = opt(0.3, "vehicle state older than this is stale", lo=0.01, hi=60.0)
+    decide_on: str = opt("state", "when the planner service decides: state = on each vehicle "
+                         "state (what lockstep sims and the in-process pipeline do); any = also "
+                         "on each new occupancy, with the newest state (less latency: no wait "
+                         "for the next state)", choices=("state", "any"))
     camera_confirms: bool = opt(False, "foam planner with camera and lidar: inside the "
                                 "camera's view a place is free only when the camera saw it free "
                                 "too (the lidar's plane misses what hangs above or below it, and "

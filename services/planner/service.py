@@ -1,7 +1,9 @@
 """foam-planner: occupancies + state + goal in; VelocityCommand and PlannerDecision out.
 
 It decides once per new vehicle state, with ``now`` = the state's stamp, so it runs
-on whatever clock the state runs on (wall clock on a vehicle, sim time in lockstep).
+on whatever clock the state runs on (wall clock on a vehicle, sim time in lockstep); with
+``planner.decide_on = any`` also on each new occupancy, with the newest state and ``now``
+= the newer of the two stamps, so a frame's decision does not wait for the next state.
 When states stop arriving, the watchdog decides anyway with ``now`` advanced by the
 wall time since the last one: the core then sees a stale state and stops.
 """
@@ -9,6 +11,7 @@ wall time since the last one: the core then sees a stale state and stops.
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 from foam_common import messages as m
@@ -29,22 +32,26 @@ class PlannerService(Service):
     def setup(self) -> None:
         c = self.cfg
         self.core = PlannerCore(c.planner, c.camera.sectors, math.radians(c.camera.hfov_deg))
-        self.camera: Latest[m.SectorOccupancy] = self.bus.latest(self.keys.camera_occupancy,
-                                                                 m.SectorOccupancy)
-        self.lidar: Latest[m.SectorOccupancy] = self.bus.latest(self.keys.lidar_occupancy,
-                                                                m.SectorOccupancy)
-        self.state: Latest[m.VehicleState] = self.bus.latest(self.keys.state, m.VehicleState)
+        self.wake = threading.Event()  # a state, or (decide_on = any) an occupancy arrived
+        on_occupancy = self.wake if c.planner.decide_on == "any" else None
+        self.camera: Latest[m.SectorOccupancy] = self.bus.latest(
+            self.keys.camera_occupancy, m.SectorOccupancy, on_occupancy)
+        self.lidar: Latest[m.SectorOccupancy] = self.bus.latest(
+            self.keys.lidar_occupancy, m.SectorOccupancy, on_occupancy)
+        self.state: Latest[m.VehicleState] = self.bus.latest(self.keys.state, m.VehicleState,
+                                                             self.wake)
         self.goals: Latest[m.Goal] = self.bus.latest(self.keys.goal, m.Goal)
         self.command_out = self.bus.publisher(self.keys.command)
         self.decision_out = self.bus.publisher(self.keys.decision)
         self.sensors = Transitions(self.log, "none")
         self._state_version = 0
+        self._occupancy_versions = (0, 0)
         self._goal_version = 0
         self.mode.set("idle")
 
     def tick(self) -> None:
-        self.state.new.wait(WATCHDOG_S)
-        self.state.new.clear()  # before take(): a state arriving now sets it again
+        self.wake.wait(WATCHDOG_S)
+        self.wake.clear()  # before take(): a sample arriving now sets it again
         goal, gv = self.goals.take()
         if goal is not None and gv != self._goal_version:
             self._goal_version = gv
@@ -54,9 +61,16 @@ class PlannerService(Service):
         state, sv = self.state.take()
         if state is None:
             return
+        (camera, cv), (lidar, lv) = self.camera.take(), self.lidar.take()
+        fresh_occupancy = self.cfg.planner.decide_on == "any" and \
+            (cv, lv) != self._occupancy_versions and self.core.goal is not None
+        self._occupancy_versions = (cv, lv)
+        newest = max([state.stamp_ns, *(o.stamp_ns for o in (camera, lidar) if o is not None)])
         if sv != self._state_version:
             self._state_version = sv
-            now = state.stamp_ns
+            now = newest if fresh_occupancy else state.stamp_ns
+        elif fresh_occupancy:
+            now = newest  # the newer clock of the state and the occupancy
         elif self.core.goal is not None:
             waited_ns = time.time_ns() - self.state.arrived_ns
             if waited_ns < self.cfg.planner.state_timeout_s * NS_PER_S:
@@ -64,7 +78,7 @@ class PlannerService(Service):
             now = state.stamp_ns + waited_ns  # the state is stale by now: failsafe
         else:
             return
-        out = self.core.step(now, state, self.camera.get(), self.lidar.get())
+        out = self.core.step(now, state, camera, lidar)
         d = out.decision
         self.mode.set(d.mode, d.reason)
         self.sensors.set(d.sensors, d.reason)
