@@ -4,7 +4,8 @@
 
 On the forest world, camera at 30 Hz + lidar (920 beams) at 10 Hz + physics at 240 Hz,
 flown by a scripted weave (no perception, so the figure is the sim's own cost):
-``rtf_320x240`` and ``rtf_640x480``; also the median cost per camera frame and per
+``rtf_320x240`` and ``rtf_640x480``, ``rtf_no_camera`` (no rendering: the path of
+planners that do not read the camera); also the median cost per camera frame and per
 lidar turn, and which renderer ran.
 """
 
@@ -23,16 +24,16 @@ from sim.episode import Episode
 from sim.worlds import build_world
 
 
-def run(resolution: str, seconds: float) -> dict:
+def run(resolution: str, seconds: float, camera: bool = True) -> dict:
     cfg = load_config(overrides=[f"sim.camera_resolution={resolution}", "sim.t_max_s=1000"],
                       env={}).sim
-    ep = Episode(build_world("forest", 0), cfg)
+    ep = Episode(build_world("forest", 0), cfg, camera=camera)
     cam_ms, lidar_ms, physics_ms = [], [], []
     try:
         t0 = time.perf_counter()
         for k in range(int(seconds * cfg.control_hz)):
             a = time.perf_counter()
-            due_cam = ep.time_ns >= ep._next_camera_ns
+            due_cam = camera and ep.time_ns >= ep._next_camera_ns
             due_lidar = ep.time_ns >= ep._next_lidar_ns
             # time the two sensors apart: render, then cast
             if due_cam:
@@ -59,6 +60,8 @@ def run(resolution: str, seconds: float) -> dict:
         renderer = ep.scene.renderer_name
     finally:
         ep.close()
+    if not camera:  # what lidar-only planners and the baselines pay
+        return {"rtf_no_camera": round(seconds / wall, 3)}
     return {f"rtf_{resolution}": round(seconds / wall, 3),
             f"camera_frame_ms_median_{resolution}": round(statistics.median(cam_ms), 2),
             "lidar_turn_ms_median": round(statistics.median(lidar_ms), 2),
@@ -74,6 +77,7 @@ def main() -> None:
     out: dict = {}
     for res in ("320x240", "640x480"):
         out.update(run(res, args.seconds))
+    out.update(run("320x240", args.seconds, camera=False))
     report(out, args.json)
 
 
