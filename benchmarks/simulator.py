@@ -66,7 +66,7 @@ def run(resolution: str, seconds: float, camera: bool = True) -> dict:
             f"camera_frame_ms_median_{resolution}": round(statistics.median(cam_ms), 2),
             "lidar_turn_ms_median": round(statistics.median(lidar_ms), 2),
             "physics_step_ms_median": round(statistics.median(physics_ms), 3),
-            "renderer": renderer}
+            f"renderer_{resolution}": renderer}
 
 
 def main() -> None:
