@@ -152,11 +152,7 @@ def run_render(args: argparse.Namespace) -> int:
     ax.plot([t for t, _ in cmds], [c.speed_m_s for _, c in cmds], label="commanded")
     decs = [(t, d) for t, _k, d in rows if isinstance(d, m.PlannerDecision)]
     ax.plot([t for t, _ in decs], [d.speed_cap_m_s for _, d in decs], "--", label="cap")
-    ax.axvline(at, color="gray", linewidth=0.8)
-    ax.set_xlabel("time [s]")
-    ax.set_title("speed [m/s]")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    _time_axes(ax, at, "speed [m/s]")
     ax = fig.add_subplot(grid[1, 1])
     if decs:
         mid = len(decs[0][1].fused_occupancy) // 2
@@ -166,11 +162,7 @@ def run_render(args: argparse.Namespace) -> int:
                    o.source == source]
             ax.plot([t for t, _ in occ], [o.occupancy[mid] for _, o in occ], alpha=0.7,
                     label=f"{source} (eq. {1 if source == 'camera' else 2})")
-    ax.axvline(at, color="gray", linewidth=0.8)
-    ax.set_xlabel("time [s]")
-    ax.set_title("occupancy of the middle sector")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    _time_axes(ax, at, "occupancy of the middle sector")
     ax = fig.add_subplot(grid[1, 2])
     ax.axis("off")
     lines = []
@@ -193,6 +185,15 @@ def run_render(args: argparse.Namespace) -> int:
     fig.savefig(args.out, dpi=90)
     print(f"foam render: {args.out} ({at:.1f} s of {end:.1f} s)")
     return 0
+
+
+def _time_axes(ax, at: float, title: str) -> None:
+    """A plot over the flight, the moment shown marked."""
+    ax.axvline(at, color="gray", linewidth=0.8)
+    ax.set_xlabel("time [s]")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
 
 
 def _jpeg(data: bytes) -> np.ndarray:

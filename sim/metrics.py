@@ -31,8 +31,9 @@ def aggregate(episodes: Iterable[dict]) -> list[dict]:
         cells.setdefault(tuple(e[k] for k in CELL_KEYS), []).append(e)
     out = []
     for key, eps in sorted(cells.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2])):
-        eps = sorted(eps, key=lambda e: e["seed"])  # the means' sums in one order, whatever
-        n = len(eps)                                 # order the episodes finished in
+        # the means' sums in seed order, whatever order the episodes finished in
+        eps = sorted(eps, key=lambda e: e.get("seed", 0))
+        n = len(eps)
         succ = [e for e in eps if e["outcome"] == "success"]
         lo, hi = wilson_interval(len(succ), n)
 

@@ -43,15 +43,22 @@ class FoxgloveClient:
             for ch in op["channels"]:
                 self.channels[ch["topic"]] = ch
 
-    def wait_channels(self, topics: set[str], timeout_s: float = 20.0) -> None:
+    def _binary_frames(self, done, timeout_s: float):
+        """Binary frames until ``done()`` or the timeout; text frames are handled on the way."""
         end = time.monotonic() + timeout_s
-        while not topics <= set(self.channels) and time.monotonic() < end:
+        while not done() and time.monotonic() < end:
             try:
                 frame = self.ws.recv(timeout=0.5)
             except TimeoutError:
                 continue
             if isinstance(frame, str):
                 self._handle_text(frame)
+            else:
+                yield frame
+
+    def wait_channels(self, topics: set[str], timeout_s: float = 20.0) -> None:
+        for _ in self._binary_frames(lambda: topics <= set(self.channels), timeout_s):
+            pass
         missing = topics - set(self.channels)
         assert not missing, f"never advertised: {missing} (have {sorted(self.channels)})"
 
@@ -76,15 +83,7 @@ class FoxgloveClient:
     def next_messages(self, topics: set[str], timeout_s: float = 20.0) -> dict[str, Any]:
         """One decoded message per topic (protobuf as messages, JSON as dicts)."""
         got: dict[str, Any] = {}
-        end = time.monotonic() + timeout_s
-        while not topics <= set(got) and time.monotonic() < end:
-            try:
-                frame = self.ws.recv(timeout=0.5)
-            except TimeoutError:
-                continue
-            if isinstance(frame, str):
-                self._handle_text(frame)
-                continue
+        for frame in self._binary_frames(lambda: topics <= set(got), timeout_s):
             if frame[0] != OP_MESSAGE_DATA:
                 continue
             sub_id, _log_time = struct.unpack_from("<IQ", frame, 1)

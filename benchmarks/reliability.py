@@ -1,0 +1,389 @@
+"""Reliability in figures: malformed input at volume, and a flood against the secured router.
+
+    python benchmarks/reliability.py fuzz  [--per-key 100000] [--json PATH]
+    python benchmarks/reliability.py flood [--seconds 60] [--rate 10000] [--json PATH]
+
+**fuzz**: the camera, lidar, planner and MAVLink bridge run as their own processes on an
+embedded router, the bridge linked over UDP to the sim's MAVLink autopilot (a thread here).
+Every input key of every service gets ``--per-key`` malformed payloads (random bytes,
+truncated and over-long msgpack, wrong types, unknown versions and type names, NaN and
++-inf, huge and negative lengths, arrays whose lengths disagree), mixed with valid traffic
+(a goal, states at 100 Hz, occupancies and scans at 10 Hz), put with congestion control
+BLOCK so that none is lost on the way. Figures: per service the malformed payloads that
+reached it against those it counted as rejected, the valid messages it still took, peak RSS,
+whether it is still alive; every setpoint on the MAVLink wire checked finite and inside the
+envelope. Stamps far in the past and future are not malformed (sim time starts at 0; a
+consumer judges age by its own clock) and are sent as valid-but-odd traffic: what they
+produce must still stay inside the envelope.
+
+**flood**: the secured router (deploy/zenoh/secure: mutual TLS, passwords, ACL) with the
+bridge (user ``mavlink``) and a planner stand-in (user ``planner``, commands at 30 Hz);
+an authenticated non-planner client (user ``camera``) puts commands at ``--rate`` for
+``--seconds``, and a client with a wrong password tries to connect. Figures: commands of the
+flood that reached the bridge (goal 0), the planner's commands that did, the bridge's
+setpoint period p50/p99 on the wire during the flood against before it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import types
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import zenoh
+from report import report
+
+from foam_common import messages as m
+from foam_common.bus import Bus, open_session, query_status, router_config
+from foam_common.codec import encode
+from foam_common.config import load_config
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+# ---------------------------------------------------------------- malformed payloads
+
+
+def valid_samples(now_ns: int) -> dict[str, bytes]:
+    """One valid envelope per message type, the seeds the malformed ones are made from."""
+    n = 9
+    occ = m.SectorOccupancy(now_ns, 1, "lidar", math.pi / 2, (1 / n,) * n, (False,) * n,
+                            (0,) * n, (5.0,) * n, (5.0,) * n)
+    return {
+        "VehicleState": encode(m.VehicleState(now_ns, 1, (0.0, 0.0, 2.0), (1.0, 0.0, 0.0), 0.0,
+                                              0.0, 0.0, 0.0, True, "OFFBOARD")),
+        "LidarScan": encode(m.LidarScan(now_ns, 1, -math.pi, 2 * math.pi / 360, 40.0,
+                                        np.full(360, 8.0, np.float32))),
+        "Image": encode(m.Image(now_ns, 1, 64, 48, "mono8", bytes(64 * 48), math.pi / 2)),
+        "SectorOccupancy": encode(occ),
+        "Goal": encode(m.Goal(now_ns, 1, (30.0, 0.0, 2.0), 3.0, 1.0, None)),
+        "VelocityCommand": encode(m.VelocityCommand(now_ns, 1, now_ns, 2.0, 0.0, 0.0, 2.0,
+                                                    False)),
+        "PlannerDecision": encode(m.PlannerDecision(now_ns, 1, now_ns, (0.1,) * n,
+                                                    (False,) * n, 4, 4, "cruise", "fused",
+                                                    3.0, 10.0, "x", True)),
+    }
+
+
+def malformed(rng: random.Random, seed: bytes) -> bytes:
+    """One malformed payload derived from a valid envelope ``seed``, of a random kind."""
+    env = msgpack.unpackb(seed, raw=False)
+    kind = rng.randrange(10)
+    if kind == 0:  # random bytes
+        return bytes(rng.getrandbits(8) for _ in range(rng.randrange(0, 64)))
+    if kind == 1:  # truncated
+        return seed[:rng.randrange(0, len(seed))]
+    if kind == 2:  # over-long: trailing bytes after the envelope
+        return seed + bytes(rng.getrandbits(8) for _ in range(rng.randrange(1, 16)))
+    fields = [k for k in env if k not in ("v", "type")]
+    f = rng.choice(fields)
+    if kind == 3:  # a wrong type in a field
+        env[f] = rng.choice(["text", [1, 2], {"a": 1}, None, True]) if not isinstance(
+            env[f], str) else 12345
+    elif kind == 4:  # an unknown version or type name
+        if rng.random() < 0.5:
+            env["v"] = rng.choice([0, 2, 99, "1", None, 1.0])
+        else:
+            env["type"] = rng.choice(["Nope", "", "vehiclestate", 7])
+    elif kind == 5:  # NaN / inf in a number
+        env[f] = rng.choice([float("nan"), float("inf"), float("-inf")]) if isinstance(
+            env[f], float | int) and not isinstance(env[f], bool) else float("nan")
+        if not isinstance(env[f], float):
+            env[f] = float("nan")
+    elif kind == 6:  # a missing field
+        del env[f]
+    elif kind == 7:  # lengths that disagree
+        seqs = [k for k in fields if isinstance(env[k], list | bytes) and len(env[k]) > 1]
+        if not seqs:
+            return seed[:-1]
+        k = rng.choice(seqs)
+        env[k] = env[k][:-1]
+    elif kind == 8:  # a huge array or bin header over short data
+        header = rng.choice([b"\xdd\xff\xff\xff\xff", b"\xc6\x7f\xff\xff\xff",
+                             b"\xdc\xff\xff", b"\xc6\xff\xff\xff\xff"])
+        return seed[:8] + header + seed[8:16]
+    else:  # negative where only non-negative makes sense
+        ints = [k for k in fields if isinstance(env[k], int) and not isinstance(env[k], bool)]
+        env[rng.choice(ints) if ints else f] = -rng.randrange(1, 2**40)
+    return msgpack.packb(env, use_bin_type=True)
+
+
+def rss_peak_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return round(int(line.split()[1]) / 1024, 1)
+    except OSError:
+        pass
+    return float("nan")
+
+
+class Wire:
+    """The sim's MAVLink autopilot on UDP (a thread), keeping every setpoint it receives."""
+
+    def __init__(self, port: int) -> None:
+        from services.mavlink_bridge import core as mc
+        from sim.autopilot import MavlinkAutopilot
+
+        self.mc = mc
+        self.ap = MavlinkAutopilot("px4", f"udpout:127.0.0.1:{port}")
+        self.quad = types.SimpleNamespace(pos=np.array([0.0, 0.0, 2.0]), vel=np.zeros(3),
+                                          roll=0.0, pitch=0.0, yaw=0.0, yaw_rate_rad_s=0.0)
+        self.setpoints: list[tuple[float, float, float, float, float]] = []
+        self.stop = threading.Event()
+        orig = self.ap.model.on_setpoint
+
+        def record(now_s, frame, mask, vx, vy, vz, yaw):
+            self.setpoints.append((time.monotonic(), vx, vy, vz, yaw))
+            return orig(now_s, frame, mask, vx, vy, vz, yaw)
+
+        self.ap.model.on_setpoint = record  # type: ignore[method-assign]
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        while not self.stop.is_set():
+            self.ap.step(time.monotonic() - t0, self.quad)
+            time.sleep(0.002)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(2)
+        self.ap.close()
+
+
+def envelope_violations(setpoints, max_speed_m_s: float) -> int:
+    bad = 0
+    for _, vx, vy, vz, yaw in setpoints:
+        if not all(math.isfinite(x) for x in (vx, vy, vz)) or math.hypot(vx, vy) > \
+                max_speed_m_s + 1e-6 or (not math.isnan(yaw) and not math.isfinite(yaw)):
+            bad += 1
+    return bad
+
+
+def fuzz(per_key: int) -> dict:
+    endpoint = "tcp/127.0.0.1:17998"
+    router = open_session(router_config([endpoint]))
+    udp = 14000 + os.getpid() % 1000
+    wire = Wire(udp)
+    env = {**os.environ, "FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": endpoint}
+    services = {"camera": [], "lidar": [], "planner": [],
+                "mavlink": ["--connection", f"udpin:127.0.0.1:{udp}"]}
+    procs = {n: subprocess.Popen([str(BIN / f"foam-{n}"), "--log-level", "ERROR", *extra],
+                                 env=env) for n, extra in services.items()}
+    cfg = load_config(overrides=[f"zenoh.connect={endpoint}"], env={})
+    bus = Bus.open(cfg, "fuzz")
+    k = bus.keys
+    inputs = {k.image: "Image", k.state: "VehicleState", k.scan: "LidarScan",
+              k.camera_occupancy: "SectorOccupancy", k.lidar_occupancy: "SectorOccupancy",
+              k.goal: "Goal", k.command: "VelocityCommand", k.decision: "PlannerDecision"}
+    readers = {k.image: ["camera"], k.state: ["camera", "lidar", "planner"],
+               k.scan: ["lidar", "mavlink"], k.camera_occupancy: ["planner"],
+               k.lidar_occupancy: ["planner"], k.goal: ["planner"], k.command: ["mavlink"],
+               k.decision: ["mavlink"]}
+    out: dict = {"per_key": per_key, "keys": len(inputs)}
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            live = {s["service"] for s in query_status(bus.session, k, 1.0)}
+            if set(services) <= live:
+                break
+        before = {s["service"]: s.get("counters", {}) for s in query_status(bus.session, k, 2.0)}
+        pubs = {key: bus.session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK) for key in inputs}
+        time.sleep(1.0)
+        rng = random.Random(0)
+        stop = threading.Event()
+        valid_sent = {"n": 0}
+
+        def valid_traffic() -> None:  # what a flight puts on the bus meanwhile
+            vpubs = {key: bus.publisher(key, lossless=True) for key in (k.state, k.scan, k.goal,
+                                                                        k.lidar_occupancy)}
+            vpubs[k.goal].put(m.Goal(time.time_ns(), 1, (30.0, 0.0, 2.0), 3.0, 1.0, None))
+            i = 0
+            while not stop.is_set():
+                i += 1
+                now = time.time_ns()
+                odd = now if i % 50 else (0 if i % 100 else now + 10**18)  # far past / future
+                vpubs[k.state].put(m.VehicleState(odd, i, (0.0, 0.0, 2.0), (1.0, 0.0, 0.0), 0.0,
+                                                  0.0, 0.0, 0.0, True, "OFFBOARD"))
+                valid_sent["n"] += 1
+                if i % 10 == 0:
+                    vpubs[k.scan].put(m.LidarScan(now, i, -math.pi, 2 * math.pi / 360, 40.0,
+                                                  np.full(360, 8.0, np.float32)))
+                    valid_sent["n"] += 1
+                time.sleep(0.01)
+
+        feeder = threading.Thread(target=valid_traffic, daemon=True)
+        feeder.start()
+        t0 = time.monotonic()
+        sent_bad: dict[str, int] = dict.fromkeys(inputs, 0)
+        seeds = valid_samples(time.time_ns())
+        for i in range(per_key):
+            if i % 1000 == 0:  # seeds with current stamps, so that only the damage is wrong
+                seeds = valid_samples(time.time_ns())
+            for key, typ in inputs.items():
+                pubs[key].put(malformed(rng, seeds[typ]))
+                sent_bad[key] += 1
+        out["fuzz_s"] = round(time.monotonic() - t0, 1)
+        out["malformed_sent"] = sum(sent_bad.values())
+        time.sleep(3.0)  # the services drain what is queued
+        stop.set()
+        feeder.join(2)
+        time.sleep(1.0)
+        after = {s["service"]: s for s in query_status(bus.session, k, 3.0)}
+        for name in services:
+            c0, c1 = before.get(name, {}), after.get(name, {}).get("counters", {})
+            expected = sum(sent_bad[key] for key, who in readers.items() if name in who)
+            rejected = c1.get("rejected", 0) - c0.get("rejected", 0)
+            out[f"{name}_alive"] = procs[name].poll() is None and name in after
+            out[f"{name}_malformed_received"] = expected
+            out[f"{name}_rejected"] = rejected
+            out[f"{name}_valid_received"] = c1.get("received", 0) - c0.get("received", 0)
+            out[f"{name}_handler_errors"] = c1.get("handler_errors", 0)
+            out[f"{name}_rss_peak_mb"] = rss_peak_mb(procs[name].pid)
+        out["valid_sent"] = valid_sent["n"]
+        out["setpoints_on_wire"] = len(wire.setpoints)
+        out["setpoints_outside_envelope"] = envelope_violations(wire.setpoints,
+                                                                cfg.bridge.max_speed_m_s)
+        out["crashes"] = sum(not out[f"{n}_alive"] for n in services)
+        out["all_malformed_rejected"] = all(
+            out[f"{n}_rejected"] == out[f"{n}_malformed_received"] for n in services)
+    finally:
+        bus.close()
+        for p in procs.values():
+            p.terminate()
+        for p in procs.values():
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        wire.close()
+        router.close()
+    return out
+
+
+# ---------------------------------------------------------------- the flood
+
+
+def flood(seconds: float, rate_hz: float) -> dict:
+    secure = REPO / "deploy" / "zenoh" / "secure"
+    root = Path(tempfile.mkdtemp(prefix="foam-flood-"))
+    subprocess.run([sys.executable, str(REPO / "deploy/zenoh/make_certs.py"), "--out",
+                    str(root)], check=True, capture_output=True)
+    port = 17997
+    for name in ("router.json5", "client.json5"):
+        text = (secure / name).read_text().replace("/etc/foam/zenoh", str(root))
+        text = text.replace("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}")
+        text = text.replace("tls/localhost:7447", f"tls/localhost:{port}")
+        (root / name).write_text(text)
+    router = subprocess.Popen([str(BIN / "foam-router"), "--zenoh-config",
+                               str(root / "router.json5")], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    time.sleep(1.5)
+
+    def login(user: str, pw_file: Path | None = None) -> Bus:
+        cfg = load_config(overrides=[f"zenoh.config_file={root / 'client.json5'}",
+                                     f"zenoh.username={user}",
+                                     f"zenoh.password_file={pw_file or root / 'passwords' / user}"],
+                          env={})
+        return Bus.open(cfg, user)
+
+    udp = 15000 + os.getpid() % 1000
+    wire = Wire(udp)
+    bridge = subprocess.Popen([str(BIN / "foam-mavlink"), "--log-level", "ERROR",
+                               "--zenoh-config", str(root / "client.json5"), "--set",
+                               "zenoh.username=mavlink", "--set",
+                               f"zenoh.password_file={root / 'passwords' / 'mavlink'}",
+                               "--connection", f"udpin:127.0.0.1:{udp}"])
+    out: dict = {"seconds": seconds, "rate_hz": rate_hz}
+    stop = threading.Event()
+    try:
+        planner = login("planner")
+        attacker = login("camera")
+        bad = root / "wrong"
+        bad.write_text("not-the-password")
+        try:
+            login("planner", bad).close()
+            out["wrong_password_connected"] = True
+        except zenoh.ZError:
+            out["wrong_password_connected"] = False
+        time.sleep(3.0)  # the bridge finds the autopilot and its routes form
+        seq = {"n": 0}
+
+        def plan() -> None:  # the real planner's 30 Hz stream: commands that must flow
+            pub = planner.publisher(planner.keys.command)
+            while not stop.is_set():
+                seq["n"] += 1
+                now = time.time_ns()
+                pub.put(m.VelocityCommand(now, seq["n"], now, 1.0, 0.0, 0.0, 2.0, False))
+                time.sleep(1 / 30)
+
+        threading.Thread(target=plan, daemon=True).start()
+        time.sleep(5.0)
+        n_before = len(wire.setpoints)
+        base = [t for t, *_ in wire.setpoints[-60:]]
+        flood_pub = attacker.session.declare_publisher(attacker.keys.command)
+        evil = encode(m.VelocityCommand(time.time_ns(), 1, time.time_ns(), 9.0, math.pi, 0.0,
+                                        2.0, False))
+        t0 = time.monotonic()
+        n = 0
+        while time.monotonic() - t0 < seconds:
+            flood_pub.put(evil)
+            n += 1
+            lag = n / rate_hz - (time.monotonic() - t0)
+            if lag > 0:
+                time.sleep(lag)
+        elapsed = time.monotonic() - t0
+        during = wire.setpoints[n_before:]
+        stop.set()
+        out["flood_puts"] = n
+        out["flood_rate_hz_achieved"] = round(n / elapsed)
+        # the flood's commands are 9 m/s backwards: any such setpoint came from it
+        out["flood_setpoints_on_wire"] = sum(1 for _, vx, vy, *_ in during
+                                             if math.hypot(vx, vy) > 5.0)
+        out["planner_setpoints_on_wire"] = sum(1 for _, vx, vy, *_ in during
+                                               if 0.5 < math.hypot(vx, vy) <= 1.5)
+        periods = np.diff([t for t, *_ in during]) * 1e3
+        base_periods = np.diff(base) * 1e3
+        out["setpoint_period_ms_p50"] = round(float(np.percentile(periods, 50)), 2)
+        out["setpoint_period_ms_p99"] = round(float(np.percentile(periods, 99)), 2)
+        out["setpoint_period_ms_p99_before"] = round(float(np.percentile(base_periods, 99)), 2)
+        planner.close()
+        attacker.close()
+    finally:
+        stop.set()
+        bridge.terminate()
+        bridge.wait(10)
+        wire.close()
+        router.terminate()
+        router.wait(10)
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("what", choices=["fuzz", "flood"])
+    p.add_argument("--per-key", type=int, default=100_000)
+    p.add_argument("--seconds", type=float, default=60.0)
+    p.add_argument("--rate", type=float, default=10_000.0)
+    p.add_argument("--json")
+    args = p.parse_args()
+    out = fuzz(args.per_key) if args.what == "fuzz" else flood(args.seconds, args.rate)
+    report(out, args.json)
+
+
+if __name__ == "__main__":
+    main()
