@@ -88,19 +88,16 @@ def malformed(rng: random.Random, seed: bytes) -> bytes:
         return seed + bytes(rng.getrandbits(8) for _ in range(rng.randrange(1, 16)))
     fields = [k for k in env if k not in ("v", "type")]
     f = rng.choice(fields)
-    if kind == 3:  # a wrong type in a field
-        env[f] = rng.choice(["text", [1, 2], {"a": 1}, None, True]) if not isinstance(
-            env[f], str) else 12345
+    if kind == 3:  # a wrong type in a field (a map fits no field; text none but strings)
+        env[f] = rng.choice(["text", {"a": 1}]) if not isinstance(env[f], str) else 12345
     elif kind == 4:  # an unknown version or type name
         if rng.random() < 0.5:
             env["v"] = rng.choice([0, 2, 99, "1", None, 1.0])
         else:
             env["type"] = rng.choice(["Nope", "", "vehiclestate", 7])
-    elif kind == 5:  # NaN / inf in a number
-        env[f] = rng.choice([float("nan"), float("inf"), float("-inf")]) if isinstance(
-            env[f], float | int) and not isinstance(env[f], bool) else float("nan")
-        if not isinstance(env[f], float):
-            env[f] = float("nan")
+    elif kind == 5:  # NaN or -inf in a number (+inf is "none" in some range fields)
+        nums = [k for k in fields if isinstance(env[k], float)]
+        env[rng.choice(nums) if nums else f] = rng.choice([float("nan"), float("-inf")])
     elif kind == 6:  # a missing field
         del env[f]
     elif kind == 7:  # lengths that disagree

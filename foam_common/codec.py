@@ -204,7 +204,7 @@ def decode(payload: bytes | bytearray | memoryview, expect: type[T] | None = Non
     if not isinstance(obj, dict):
         raise DecodeError(f"envelope: expected a map, got {type(obj).__name__}")
     version = obj.get("v")
-    if version != WIRE_VERSION or isinstance(version, bool):
+    if type(version) is not int or version != WIRE_VERSION:  # 1.0 and True are not 1 here
         raise DecodeError(f"envelope.v: unknown version {version!r} (this build reads "
                           f"{WIRE_VERSION})")
     name = obj.get("type")

@@ -240,3 +240,12 @@ def test_encoder_uses_the_shortest_integer_encoding(shared_data):
             raw = msgpack.unpackb(encode(m.SimClock(0, n, 0, 1.0)), raw=False)
             assert raw["seq"] == n
             assert msgpack.packb(n) == _hex(case["msgpack"][0])
+
+
+@pytest.mark.parametrize("version", [1.0, True, "1", None, 2])
+def test_only_the_integer_wire_version_is_read(version):
+    # found by benchmarks/reliability.py fuzz: 1.0 == 1 in Python, and was read as version 1
+    env = msgpack.unpackb(encode(m.Goal(1, 1, (1.0, 2.0, 2.0), 3.0, 1.0, None)))
+    env["v"] = version
+    with pytest.raises(DecodeError, match="envelope.v"):
+        decode(msgpack.packb(env))
