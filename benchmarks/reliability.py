@@ -2,6 +2,8 @@
 
     python benchmarks/reliability.py fuzz  [--per-key 100000] [--json PATH]
     python benchmarks/reliability.py flood [--seconds 60] [--rate 10000] [--json PATH]
+    python benchmarks/reliability.py soak  [--minutes 10] [--json PATH]
+    python benchmarks/reliability.py kill  [--json PATH]
 
 **fuzz**: the camera, lidar, planner and MAVLink bridge run as their own processes on an
 embedded router, the bridge linked over UDP to the sim's MAVLink autopilot (a thread here).
@@ -22,6 +24,13 @@ an authenticated non-planner client (user ``camera``) puts commands at ``--rate`
 ``--seconds``, and a client with a wrong password tries to connect. Figures: commands of the
 flood that reached the bridge (goal 0), the planner's commands that did, the bridge's
 setpoint period p50/p99 on the wire during the flood against before it.
+
+**soak**: ``foam up --autopilot px4`` (router, camera, lidar, planner, bridge, the sim
+playing PX4 over MAVLink in real time) for ``--minutes``, a new forest episode started each
+time one ends. Figures: episodes and their outcomes, each service's RSS after the first
+minute and at the end, the oldest command seen on the bus per minute, the sim's command
+latency p99 in the first and the last episode, and the services' rejected / dropped /
+handler-error counters.
 """
 
 from __future__ import annotations
@@ -370,15 +379,197 @@ def flood(seconds: float, rate_hz: float) -> dict:
     return out
 
 
+def children(pid: int) -> dict[int, str]:
+    """pid -> command name of the processes whose parent is ``pid``."""
+    out = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if int(fields[1]) == pid:
+                argv = (stat.parent / "cmdline").read_bytes().split(b"\0")
+                # a console script runs as "python /path/foam-camera ...": name it by the script
+                name = Path(argv[0].decode()).name
+                if name.startswith("python") and len(argv) > 1:
+                    name = Path(argv[1].decode()).name
+                out[int(stat.parent.name)] = name
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
+def rss_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return round(int(line.split()[1]) / 1024, 1)
+    except OSError:
+        pass
+    return float("nan")
+
+
+def soak(minutes: float) -> dict:
+    from foam_common.keys import SimKeys
+
+    endpoint = "tcp/127.0.0.1:17996"
+    run_dir = Path(tempfile.mkdtemp(prefix="foam-soak-"))
+    up = subprocess.Popen([str(BIN / "foam"), "up", "--autopilot", "px4", "--world", "forest",
+                           "--listen", endpoint, "--run-dir", str(run_dir), "--log-level",
+                           "WARNING"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(4.0)
+    cfg = load_config(overrides=[f"zenoh.connect={endpoint}"], env={})
+    bus = Bus.open(cfg, "soak")
+    results: list[dict] = []
+    ages: dict[int, list[float]] = {}
+    t0 = time.monotonic()
+    control = bus.publisher(SimKeys.episode_control, lossless=True)
+
+    def on_result(r: m.EpisodeResult, _t: int) -> None:
+        results.append(dict(r.__dict__))
+        control.put(m.EpisodeControl(time.time_ns(), len(results) + 1, "reset", "forest",
+                                     len(results), 4.5, 2.0))
+
+    def on_command(c: m.VelocityCommand, arrived: int) -> None:
+        minute = int((time.monotonic() - t0) // 60)
+        ages.setdefault(minute, []).append((arrived - c.stamp_ns) / 1e6)
+
+    bus.subscribe(SimKeys.episode_result, m.EpisodeResult, on_result)
+    bus.subscribe(bus.keys.command, m.VelocityCommand, on_command)
+    rss: dict[str, list[float]] = {}
+    try:
+        while time.monotonic() - t0 < minutes * 60:
+            time.sleep(10.0)
+            for pid, name in children(up.pid).items():
+                rss.setdefault(name, []).append(rss_mb(pid))
+        status = {s["service"]: s.get("counters", {}) for s in query_status(bus.session,
+                                                                             bus.keys, 3.0)}
+    finally:
+        bus.close()
+        up.send_signal(2)
+        try:
+            up.wait(30)
+        except subprocess.TimeoutExpired:
+            up.kill()
+    out: dict = {"minutes": minutes, "episodes": len(results),
+                 "successes": sum(r["outcome"] == "success" for r in results),
+                 "collisions": sum(r["outcome"] == "collision" for r in results),
+                 "outcomes": [r["outcome"] for r in results],
+                 "times_s": [round(r["time_s"], 1) for r in results]}
+    warm = 6  # samples every 10 s: after the first minute
+    for name, values in sorted(rss.items()):
+        if len(values) > warm:
+            out[f"rss_mb_{name}_after_1min"] = values[warm - 1]
+            out[f"rss_mb_{name}_end"] = values[-1]
+            out[f"rss_growth_{name}"] = round(values[-1] / values[warm - 1] - 1, 3)
+    # a command's age on arrival here: its stamp is the state's it was decided on (the
+    # bridge stamps states on arrival from the autopilot), so this is state -> command
+    minutes_seen = sorted(ages)
+    out["command_age_ms_max_per_minute"] = [round(max(ages[k]), 1) for k in minutes_seen]
+    out["command_age_ms_p99_per_minute"] = [round(float(np.percentile(ages[k], 99)), 1)
+                                            for k in minutes_seen]
+    out["errors"] = {n: {k: c[k] for k in ("rejected", "dropped", "handler_errors") if c.get(k)}
+                     for n, c in status.items()}
+    return out
+
+
+KILL_AT_S = 3.0  # sim time into the flight
+SAFE_SPEED = {"camera": "lidar_only_speed_m_s", "lidar": "camera_only_speed_m_s"}
+
+
+def kill_one(autopilot: str, target: str, seed: int = 1) -> dict:
+    """One real-time flight with the bridge and the sim autopilot; ``target`` killed with
+    SIGKILL at KILL_AT_S, restarted by ``foam up --restart``; what the vehicle did."""
+    from foam_common.keys import SimKeys
+
+    endpoint = f"tcp/127.0.0.1:{17990 + seed}"
+    run_dir = Path(tempfile.mkdtemp(prefix=f"foam-kill-{target}-"))
+    up = subprocess.Popen([str(BIN / "foam"), "up", "--autopilot", autopilot, "--world",
+                           "forest", "--seed", str(seed), "--exit-after", "--restart",
+                           "--listen", endpoint, "--run-dir", str(run_dir), "--set",
+                           "sim.t_max_s=45", "--log-level", "WARNING"],
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(3.0)
+    cfg = load_config(overrides=[f"zenoh.connect={endpoint}"], env={})
+    bus = Bus.open(cfg, "kill")
+    sim_t = {"s": 0.0}
+    events: list[tuple[float, str, object]] = []  # (wall, kind, value)
+
+    bus.subscribe(SimKeys.clock, m.SimClock, lambda c, _t: sim_t.update(s=c.stamp_ns / 1e9))
+    bus.subscribe(bus.keys.decision, m.PlannerDecision,
+                  lambda d, _t: events.append((time.monotonic(), "decision", d)))
+    bus.subscribe(bus.keys.link, m.LinkStatus,
+                  lambda s_, _t: events.append((time.monotonic(), "link", s_)))
+    out: dict = {"autopilot": autopilot, "killed": target}
+    try:
+        deadline = time.monotonic() + 60
+        while sim_t["s"] < KILL_AT_S and time.monotonic() < deadline:
+            time.sleep(0.02)
+        victims = [pid for pid, name in children(up.pid).items() if name == f"foam-{target}"]
+        kill_wall, kill_sim = time.monotonic(), sim_t["s"]
+        for pid in victims:
+            os.kill(pid, 9)
+        out["kill_sim_s"] = round(kill_sim, 2)
+        up.wait(120)
+    except subprocess.TimeoutExpired:
+        up.kill()
+    finally:
+        bus.close()
+    result_path = run_dir / "result.json"
+    if not result_path.exists():
+        out["outcome"] = "no result"
+        return out
+    import json
+
+    record = json.loads(result_path.read_text())
+    r = record["result"]
+    out["outcome"], out["min_clearance_m"] = r["outcome"], round(r["min_clearance_m"], 2)
+    traj = np.array(record["trajectory"])  # t, x, y, z, speed, yaw
+
+    def first_after(pred, not_before_s: float = 0.0) -> float | None:
+        for wall, kind, v in events:
+            if wall >= kill_wall + not_before_s and pred(kind, v):
+                return round(wall - kill_wall, 2)
+        return None
+
+    if target in SAFE_SPEED:
+        cap = getattr(cfg.planner, SAFE_SPEED[target])
+        out["to_reduced_cap_s"] = first_after(
+            lambda k, v: k == "decision" and v.speed_cap_m_s <= cap + 1e-6)
+        reduced = out["to_reduced_cap_s"]
+        out["resumed_fused_s"] = None if reduced is None else first_after(
+            lambda k, v: k == "decision" and v.sensors == "fused" and v.speed_cap_m_s > cap,
+            reduced)
+    if target == "planner":
+        out["bridge_hold_s"] = first_after(lambda k, v: k == "link" and v.link == "hold")
+        out["bridge_asks_autopilot_hold_s"] = first_after(
+            lambda k, v: k == "link" and v.link == "lost")
+    if target in ("planner", "mavlink"):
+        out["streaming_again_s"] = first_after(
+            lambda k, v: k == "link" and v.link == "streaming")
+        after = traj[traj[:, 0] >= kill_sim]
+        slow = after[after[:, 4] < 0.5]
+        out["vehicle_below_0.5_m_s_after_s"] = round(float(slow[0, 0] - kill_sim), 2) \
+            if len(slow) else None
+    return out
+
+
+def kill_matrix() -> dict:
+    rows = [kill_one(ap, target) for ap in ("px4", "ardupilot")
+            for target in ("camera", "lidar", "planner", "mavlink")]
+    return {"runs": rows, "collisions": sum(r.get("outcome") == "collision" for r in rows)}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("what", choices=["fuzz", "flood"])
+    p.add_argument("what", choices=["fuzz", "flood", "soak", "kill"])
+    p.add_argument("--minutes", type=float, default=10.0)
     p.add_argument("--per-key", type=int, default=100_000)
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--rate", type=float, default=10_000.0)
     p.add_argument("--json")
     args = p.parse_args()
-    out = fuzz(args.per_key) if args.what == "fuzz" else flood(args.seconds, args.rate)
+    run = {"fuzz": lambda: fuzz(args.per_key), "flood": lambda: flood(args.seconds, args.rate),
+           "soak": lambda: soak(args.minutes), "kill": kill_matrix}
+    out = run[args.what]()
     report(out, args.json)
 
 

@@ -146,8 +146,10 @@ def param_checks(kind: str, params: Mapping[str, float | None], *, serial: bool,
     else:
         if "GUID_TIMEOUT" in get:
             t = get["GUID_TIMEOUT"]
-            add("GUID_TIMEOUT", OK if t <= 3.0 else WARN if t <= 5.0 else FAIL, f"{t:g} s",
-                f"set GUID_TIMEOUT = 3: after losing the companion ArduCopter keeps the last "
+            # the default 3 s is a warning: with a killed bridge the sim's ArduCopter flew
+            # on for 3 s and met a tree (docs/reliability.md); PX4's default is 1 s
+            add("GUID_TIMEOUT", OK if t <= 1.0 else WARN if t <= 3.0 else FAIL, f"{t:g} s",
+                f"set GUID_TIMEOUT = 1: after losing the companion ArduCopter keeps the last "
                 f"velocity this long ({t * speed_m_s:.0f} m at {speed_m_s:g} m/s)")
         if "SERIAL2_PROTOCOL" in get and "SERIAL2_BAUD" in get:
             proto, code = int(get["SERIAL2_PROTOCOL"]), int(get["SERIAL2_BAUD"])

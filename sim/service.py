@@ -90,6 +90,7 @@ class SimService(Service):
                            lambda o, t: a.update(lidar_ns=max(a.lidar_ns, o.stamp_ns)))
         self.bus.subscribe(k.decision, m.PlannerDecision, lambda d, t: a.update(decision=d))
         self.autopilot = None
+        self._autopilot_base_s = 0.0
         if self.cfg.sim.autopilot != "none":
             from sim.autopilot import MavlinkAutopilot
 
@@ -126,6 +127,9 @@ class SimService(Service):
 
     def start_episode(self, world_name: str, seed: int, speed: float) -> None:
         if self.episode is not None:
+            # the autopilot's clock runs on across episodes: its heartbeat, telemetry and
+            # setpoint-loss timers would stall for as long as the last episode lasted
+            self._autopilot_base_s += self.episode.time_ns / NS_PER_S
             self.episode.close()
         world = build_world(world_name, seed)
         self.episode = Episode(world, self.cfg.sim, speed_m_s=speed,
@@ -134,6 +138,7 @@ class SimService(Service):
                       speed, self.episode.scene.renderer_name)
         self._goal_sent = False
         self._goal_sent_to_planner = False
+        self._goal_resent_s = 0.0
         self._wall0 = time.monotonic()
         self._started = m.EpisodeControl(now_ns(), self.episodes_done + 1, "reset", world_name,
                                          seed, speed, world.altitude_m)
@@ -247,8 +252,7 @@ class SimService(Service):
             self._wall0 = time.monotonic()
             ep.stamp_offset_ns = time.time_ns() - ep.time_ns  # stamps on the wall clock
             self.mode.set("flying", "over MAVLink")
-        t_s = ep.time_ns / NS_PER_S
-        ap.step(t_s, ep.quad)
+        ap.step(self._autopilot_base_s + ep.time_ns / NS_PER_S, ep.quad)
         # render and cast only for someone: the sim must keep up with the wall clock here.
         # Its sensor stamps are sim time on the wall clock and the bridge stamps the state
         # on the wall clock: a sim that fell behind would send every frame "late", which
@@ -258,8 +262,16 @@ class SimService(Service):
         if self.image_out.has_subscribers and not ep.camera_on:
             self.counters.add("frames_skipped_late")
         ep.lidar_on = self.scan_out.has_subscribers
-        if not self._goal_sent_to_planner and {"planner", "mavlink"} <= self.answers.alive:
+        a = self.answers
+        if not self._goal_sent_to_planner and {"planner", "mavlink"} <= a.alive:
             self._goal_sent_to_planner = True
+            self._goal_resent_s = time.monotonic()
+            self._send_goal(ep)
+        elif self._goal_sent_to_planner and a.decision is not None and \
+                a.decision.mode == "idle" and time.monotonic() - self._goal_resent_s > 1.0:
+            # a planner that restarted mid-flight knows no goal: the mission goes on
+            self._goal_resent_s = time.monotonic()
+            self.counters.add("goal_resent")
             self._send_goal(ep)
         image, scan = ep.sensors()
         if image is not None:

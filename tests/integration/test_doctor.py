@@ -81,7 +81,8 @@ def test_autopilot_at_its_defaults_passes(kind):
     assert kind in c["autopilot/heartbeat"]["measured"]
     assert c["autopilot/firmware"]["measured"] == FIRMWARE[kind]
     assert c["autopilot/LOCAL_POSITION"]["status"] == "ok"
-    assert c[f"autopilot/{LOSS_PARAM[kind]}"]["status"] == "ok"
+    # ArduCopter's default 3 s is a warning (a blind 13 m at 4.5 m/s: docs/reliability.md)
+    assert c[f"autopilot/{LOSS_PARAM[kind]}"]["status"] == ("ok" if kind == "px4" else "warn")
     if kind == "ardupilot":
         assert c["autopilot/EKF origin"]["status"] == "ok"
 
@@ -95,7 +96,7 @@ def test_a_loss_timeout_with_the_wrong_value_fails_with_its_advice(kind):
     assert rc == 1
     bad = c[f"autopilot/{LOSS_PARAM[kind]}"]
     assert bad["status"] == "FAIL" and bad["measured"] == "10 s"
-    assert f"set {LOSS_PARAM[kind]} = " in bad["advice"] and "45 m" in bad["advice"]
+    assert f"set {LOSS_PARAM[kind]} = 1" in bad["advice"] and "45 m" in bad["advice"]
 
 
 @pytest.mark.parametrize("kind", ["px4", "ardupilot"])
