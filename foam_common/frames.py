@@ -17,6 +17,11 @@ import numpy as np
 from foam_common.messages import VehicleState
 
 EXTRAPOLATE_MAX_S = 0.1  # a pose is run ahead to a sensor's stamp at most this far
+# roll/pitch rates are estimated from two states at least this far apart (the bridge can
+# publish two within microseconds: a position and then an attitude update), and never
+# taken above a multirotor's (~6 rad/s): a rate from 1 us drove a lidar's pitch past 90 deg
+RATE_MIN_DT_S = 0.005
+TILT_RATE_MAX_RAD_S = 6.0
 
 # camera (x right, y down, z forward) -> body FLU: forward = z, left = -x, up = -y
 FLU_FROM_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -74,9 +79,10 @@ def pose_at(states: Sequence[VehicleState], stamp_ns: int) -> Pose:
     pos = np.array(new.position_enu_m, np.float64) + \
         np.array(new.velocity_enu_m_s, np.float64) * ahead
     roll, pitch = new.roll_rad, new.pitch_rad
-    if len(states) >= 2 and states[-2].stamp_ns < new.stamp_ns:
+    if len(states) >= 2 and (new.stamp_ns - states[-2].stamp_ns) / 1e9 >= RATE_MIN_DT_S:
         old = states[-2]
         dt = (new.stamp_ns - old.stamp_ns) / 1e9
-        roll += (new.roll_rad - old.roll_rad) / dt * ahead
-        pitch += (new.pitch_rad - old.pitch_rad) / dt * ahead
+        lim = TILT_RATE_MAX_RAD_S
+        roll += min(max((new.roll_rad - old.roll_rad) / dt, -lim), lim) * ahead
+        pitch += min(max((new.pitch_rad - old.pitch_rad) / dt, -lim), lim) * ahead
     return Pose(stamp_ns, pos, roll, pitch, new.yaw_rad + new.yaw_rate_rad_s * ahead)

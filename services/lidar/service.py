@@ -47,11 +47,22 @@ class LidarService(Service):
                              "model": self.device.info.name if self.device.info else ""}
         return out
 
+    def _perceive(self, scan: m.LidarScan) -> None:
+        """One scan's occupancy; an occupancy the codec would refuse (a pose gone wrong) is
+        counted and dropped, never a crash: the planner's lidar watchdog sees the gap."""
+        try:
+            occ = perceive_scan(self.core, scan, tuple(self.states))
+        except ValueError as exc:
+            self.counters.add("core_errors")
+            self.log.error("scan %d dropped: %s", scan.seq, exc)
+            return
+        self.out.put(occ)
+
     def tick(self) -> None:
         if self.device is None:
             scan = self.scans.wait_newest(WAIT_S, self.counters)
             if scan is not None:
-                self.out.put(perceive_scan(self.core, scan, tuple(self.states)))
+                self._perceive(scan)
             return
         for turn in self.device.poll():
             angle_min, increment, ranges = turn_to_ranges(
@@ -62,7 +73,7 @@ class LidarService(Service):
                                angle_increment_rad=increment,
                                range_max_m=info.range_max_m if info else 40.0, ranges_m=ranges)
             self.scan_out.put(scan)
-            self.out.put(perceive_scan(self.core, scan, tuple(self.states)))
+            self._perceive(scan)
             self.counters.add("turns")
         if self.device.driver is None:  # logged once per loss, and in the status
             self.mode.set("device lost", self.device.last_error)

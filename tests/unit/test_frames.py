@@ -54,3 +54,16 @@ def test_the_rotation_is_the_sims():
         roll, pitch, yaw = rng.uniform(-1.2, 1.2, 3)
         sim = np.array(pb.getMatrixFromQuaternion(pb.getQuaternionFromEuler([roll, pitch, yaw])))
         np.testing.assert_allclose(enu_from_flu(roll, pitch, yaw), sim.reshape(3, 3), atol=1e-9)
+
+
+def test_two_states_microseconds_apart_give_no_wild_rate():
+    # found in flight: the bridge published a state, then (a new ATTITUDE) another 1 us
+    # later; 1 deg over 1 us drove the extrapolated pitch past 90 deg and the lidar crashed
+    a = st(33, 5.0)
+    b = VehicleState(a.stamp_ns + 1_000, 2, a.position_enu_m, a.velocity_enu_m_s, 0.0,
+                     math.radians(6.0), 0.0, 0.0, True, "X")
+    assert math.degrees(pose_at((a, b), b.stamp_ns + 30_000_000).pitch_rad) == \
+        pytest.approx(6.0)
+    # and a real but extreme rate is capped at a multirotor's
+    fast = pose_at((st(0, 0.0), st(10, 30.0)), 110_000_000)  # 3000 deg/s, 0.1 s ahead
+    assert abs(fast.pitch_rad - math.radians(30.0)) <= 6.0 * 0.1 + 1e-9
