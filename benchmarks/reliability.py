@@ -44,7 +44,6 @@ import sys
 import tempfile
 import threading
 import time
-import types
 from pathlib import Path
 
 import msgpack
@@ -56,6 +55,7 @@ from foam_common import messages as m
 from foam_common.bus import Bus, open_session, query_status, router_config
 from foam_common.codec import encode
 from foam_common.config import load_config
+from sim.autopilot import AutopilotThread
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -125,29 +125,23 @@ def malformed(rng: random.Random, seed: bytes) -> bytes:
     return msgpack.packb(env, use_bin_type=True)
 
 
-def rss_peak_mb(pid: int) -> float:
+def rss_mb(pid: int, field: str = "VmRSS") -> float:
+    """A process's resident memory (VmHWM: its peak) from /proc [MB]."""
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
+            if line.startswith(field + ":"):
                 return round(int(line.split()[1]) / 1024, 1)
     except OSError:
         pass
     return float("nan")
 
 
-class Wire:
-    """The sim's MAVLink autopilot on UDP (a thread), keeping every setpoint it receives."""
+class Wire(AutopilotThread):
+    """The sim's PX4 autopilot on UDP, keeping every setpoint it receives."""
 
     def __init__(self, port: int) -> None:
-        from services.mavlink_bridge import core as mc
-        from sim.autopilot import MavlinkAutopilot
-
-        self.mc = mc
-        self.ap = MavlinkAutopilot("px4", f"udpout:127.0.0.1:{port}")
-        self.quad = types.SimpleNamespace(pos=np.array([0.0, 0.0, 2.0]), vel=np.zeros(3),
-                                          roll=0.0, pitch=0.0, yaw=0.0, yaw_rate_rad_s=0.0)
+        super().__init__("px4", port)
         self.setpoints: list[tuple[float, float, float, float, float]] = []
-        self.stop = threading.Event()
         orig = self.ap.model.on_setpoint
 
         def record(now_s, frame, mask, vx, vy, vz, yaw):
@@ -155,19 +149,7 @@ class Wire:
             return orig(now_s, frame, mask, vx, vy, vz, yaw)
 
         self.ap.model.on_setpoint = record  # type: ignore[method-assign]
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self) -> None:
-        t0 = time.monotonic()
-        while not self.stop.is_set():
-            self.ap.step(time.monotonic() - t0, self.quad)
-            time.sleep(0.002)
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(2)
-        self.ap.close()
+        self.start()
 
 
 def envelope_violations(setpoints, max_speed_m_s: float) -> int:
@@ -259,7 +241,7 @@ def fuzz(per_key: int) -> dict:
             out[f"{name}_rejected"] = rejected
             out[f"{name}_valid_received"] = c1.get("received", 0) - c0.get("received", 0)
             out[f"{name}_handler_errors"] = c1.get("handler_errors", 0)
-            out[f"{name}_rss_peak_mb"] = rss_peak_mb(procs[name].pid)
+            out[f"{name}_rss_peak_mb"] = rss_mb(procs[name].pid, "VmHWM")
         out["valid_sent"] = valid_sent["n"]
         out["setpoints_on_wire"] = len(wire.setpoints)
         out["setpoints_outside_envelope"] = envelope_violations(wire.setpoints,
@@ -395,16 +377,6 @@ def children(pid: int) -> dict[int, str]:
         except (OSError, IndexError, ValueError):
             continue
     return out
-
-
-def rss_mb(pid: int) -> float:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return round(int(line.split()[1]) / 1024, 1)
-    except OSError:
-        pass
-    return float("nan")
 
 
 def soak(minutes: float) -> dict:

@@ -20,7 +20,12 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
+import time
+import types
 from dataclasses import dataclass
+
+import numpy as np
 
 from services.mavlink_bridge import core as mc
 from services.mavlink_bridge.wire import mavutil
@@ -308,3 +313,37 @@ class MavlinkAutopilot:
 
     def close(self) -> None:
         self.conn.close()
+
+
+class AutopilotThread:
+    """The autopilot stepped in a thread for a vehicle standing still on the bench: the
+    other end of a real MAVLink link for tools and tests (``foam doctor``'s, the
+    reliability benchmark's)."""
+
+    def __init__(self, kind: str, port: int, **kw) -> None:
+        self.ap = MavlinkAutopilot(kind, f"udpout:127.0.0.1:{port}", **kw)
+        self.quad = types.SimpleNamespace(pos=np.array([0.0, 0.0, 0.1]), vel=np.zeros(3),
+                                          roll=0.0, pitch=0.0, yaw=0.3, yaw_rate_rad_s=0.0)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        while not self._stop.is_set():
+            self.ap.step(time.monotonic() - t0, self.quad)  # type: ignore[arg-type]
+            time.sleep(0.002)
+
+    def start(self) -> AutopilotThread:
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.ap.close()
+
+    def __enter__(self) -> AutopilotThread:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -10,7 +10,6 @@ import subprocess
 import sys
 import threading
 import time
-import types
 from pathlib import Path
 
 import cv2
@@ -20,7 +19,7 @@ import pytest
 from foam_common import messages as m
 from foam_common.bus import Bus
 from foam_common.config import load_config
-from sim.autopilot import MavlinkAutopilot
+from sim.autopilot import AutopilotThread
 from tests.conftest import free_port
 from tests.integration.procs import Procs, wait_for
 from tests.rplidar_device import FakeRplidar
@@ -38,32 +37,6 @@ def doctor(*args: str, timeout: float = 60.0) -> tuple[int, dict[str, dict]]:
     return r.returncode, {f"{c['group']}/{c['name']}": c for c in report["checks"]}
 
 
-class BenchAutopilot:
-    """The sim autopilot on a UDP link, the vehicle standing on the bench."""
-
-    def __init__(self, kind: str, port: int, **kw) -> None:
-        self.ap = MavlinkAutopilot(kind, f"udpout:127.0.0.1:{port}", **kw)
-        self.quad = types.SimpleNamespace(pos=np.array([0.0, 0.0, 0.1]), vel=np.zeros(3),
-                                          roll=0.0, pitch=0.0, yaw=0.3, yaw_rate_rad_s=0.0)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        t0 = time.monotonic()
-        while not self.stop.is_set():
-            self.ap.step(time.monotonic() - t0, self.quad)
-            time.sleep(0.002)
-
-    def __enter__(self) -> BenchAutopilot:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop.set()
-        self.thread.join(2)
-        self.ap.close()
-
-
 # ---------------------------------------------------------------- the autopilot
 
 FIRMWARE = {"px4": "px4 1.14.3", "ardupilot": "ardupilot 4.5.7"}
@@ -73,7 +46,7 @@ LOSS_PARAM = {"px4": "COM_OF_LOSS_T", "ardupilot": "GUID_TIMEOUT"}
 @pytest.mark.parametrize("kind", ["px4", "ardupilot"])
 def test_autopilot_at_its_defaults_passes(kind):
     port = free_port()
-    with BenchAutopilot(kind, port):
+    with AutopilotThread(kind, port):
         rc, c = doctor("autopilot", "--connection", f"udpin:127.0.0.1:{port}", "--duration",
                        "1.5")
     assert rc == 0, c
@@ -90,7 +63,7 @@ def test_autopilot_at_its_defaults_passes(kind):
 @pytest.mark.parametrize("kind", ["px4", "ardupilot"])
 def test_a_loss_timeout_with_the_wrong_value_fails_with_its_advice(kind):
     port = free_port()
-    with BenchAutopilot(kind, port, params={LOSS_PARAM[kind]: 10.0}):
+    with AutopilotThread(kind, port, params={LOSS_PARAM[kind]: 10.0}):
         rc, c = doctor("autopilot", "--connection", f"udpin:127.0.0.1:{port}", "--duration",
                        "1.5")
     assert rc == 1
@@ -102,7 +75,7 @@ def test_a_loss_timeout_with_the_wrong_value_fails_with_its_advice(kind):
 @pytest.mark.parametrize("kind", ["px4", "ardupilot"])
 def test_no_position_estimate_fails(kind):
     port = free_port()
-    with BenchAutopilot(kind, port, position_valid=False):
+    with AutopilotThread(kind, port, position_valid=False):
         rc, c = doctor("autopilot", "--connection", f"udpin:127.0.0.1:{port}", "--duration",
                        "1.5")
     assert rc == 1
@@ -232,7 +205,7 @@ def test_camera_from_a_video_file(tmp_path):
 
 def test_bus_rates_missing_services_and_clocks(tmp_path, router_endpoint):
     port = free_port()
-    with BenchAutopilot("px4", port), Procs(router_endpoint, tmp_path) as procs:
+    with AutopilotThread("px4", port), Procs(router_endpoint, tmp_path) as procs:
         procs.start("lidar")
         procs.start("mavlink", "--connection", f"udpin:127.0.0.1:{port}")
         with Bus.open(load_config(None, [f"zenoh.connect={router_endpoint}"]), "t") as bus:
