@@ -73,8 +73,7 @@ def run_render(args: argparse.Namespace) -> int:
     ax = fig.add_subplot(grid[0, 0])
     image, decision = last(m.Image), last(m.PlannerDecision)
     if image is not None:
-        frame = np.frombuffer(image.data, np.uint8).reshape(image.height_px, image.width_px) \
-            if image.encoding == "mono8" else _jpeg(image.data)
+        frame = image.to_array()
         ax.imshow(frame, cmap="gray", vmin=0, vmax=255)
         if decision is not None:
             h = image.height_px
@@ -194,9 +193,3 @@ def _time_axes(ax, at: float, title: str) -> None:
     ax.set_title(title)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-
-
-def _jpeg(data: bytes) -> np.ndarray:
-    import cv2
-
-    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)

@@ -92,6 +92,15 @@ class Image(_Message):
             raise ValueError("Image.data: not a decodable JPEG")
         return arr
 
+    def to_jpeg(self, quality: int = 80) -> bytes:
+        """The frame as JPEG bytes (as they are when it is one already)."""
+        if self.encoding == "jpeg":
+            return self.data
+        import cv2
+
+        return cv2.imencode(".jpg", self.to_array(), [cv2.IMWRITE_JPEG_QUALITY, quality])[1] \
+            .tobytes()
+
 
 @dataclass(frozen=True, eq=False)
 class LidarScan(_Message):

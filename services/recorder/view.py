@@ -22,7 +22,6 @@ import logging
 import math
 from typing import Any
 
-import cv2
 import foxglove
 import numpy as np
 from foxglove import channels as fc
@@ -177,12 +176,7 @@ class FoxgloveView:
         self.log.log(fm.Log(timestamp=_time(t), level=level, message=text, name=name), log_time=t)
 
     def _image(self, msg: m.Image, t: int) -> None:
-        if msg.encoding == "jpeg":
-            data = msg.data
-        else:
-            gray = np.frombuffer(msg.data, np.uint8).reshape(msg.height_px, msg.width_px)
-            _ok, buf = cv2.imencode(".jpg", gray, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
-            data = buf.tobytes()
+        data = msg.to_jpeg(self.jpeg_quality)
         self._image_wh = (msg.width_px, msg.height_px)
         stamp = _time(msg.stamp_ns)
         self.image.log(fm.CompressedImage(timestamp=stamp, frame_id="camera_optical", data=data,

@@ -14,9 +14,6 @@ from __future__ import annotations
 import hashlib
 import time
 
-import cv2
-import numpy as np
-
 from foam_common import messages as m
 from foam_common.service import Service, service_main
 from services.ros2 import core
@@ -71,12 +68,7 @@ class RosMirror(Service):
         if now - self._last_image < 1.0 / self.cfg.ros.image_hz:
             return
         self._last_image = now
-        if img.encoding == "jpeg":
-            jpeg = img.data
-        else:
-            gray = np.frombuffer(img.data, np.uint8).reshape(img.height_px, img.width_px)
-            jpeg = cv2.imencode(".jpg", gray, [cv2.IMWRITE_JPEG_QUALITY,
-                                               self.cfg.ros.jpeg_quality])[1].tobytes()
+        jpeg = img.to_jpeg(self.cfg.ros.jpeg_quality)
         self._put("sensor_msgs/msg/CompressedImage", core.compressed_image(img, jpeg),
                   img.stamp_ns)
 
