@@ -156,7 +156,7 @@ def end_to_end(endpoint: str, seconds: float, record_to: str | None = None,
 
 
 def bridge(endpoint: str, n: int = 300) -> dict:
-    from services.mavlink_bridge.wire import mavutil
+    from foam_common.mavlink_wire import mavutil
 
     port = 14000 + os.getpid() % 1000
     env = {**os.environ, "FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": endpoint}

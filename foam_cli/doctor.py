@@ -46,9 +46,9 @@ from foam_common.bus import (
 )
 from foam_common.codec import DecodeError, decode
 from foam_common.config import FoamConfig, parse_resolution
+from foam_common.mavlink_wire import mavutil
 from services.lidar import rplidar as rp
 from services.mavlink_bridge import core as mc
-from services.mavlink_bridge.wire import mavutil
 
 mav = mavutil.mavlink
 

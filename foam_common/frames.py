@@ -1,9 +1,13 @@
-"""Frames and the vehicle's pose at a sensor's stamp.
+"""Frames, ENU <-> NED, and the vehicle's pose at a sensor's stamp.
 
 The world is ENU, the body FLU (x forward, y left, z up), attitude as roll, pitch, yaw of
 FLU in ENU with ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (pybullet's and the MAVLink bridge's
 convention after its NED conversion): positive pitch puts the nose *down*. The camera
 frame is OpenCV's: x right, y down, z along the optical axis (the nose).
+
+MAVLink and both autopilots are NED (x north, y east, z down; body FRD, yaw clockwise
+from north): the bridge and the sim's MAVLink autopilot convert with the functions
+here, and nowhere else.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from foam_common.messages import VehicleState
+from foam_common.sectors import wrap_angle
 
 EXTRAPOLATE_MAX_S = 0.1  # a pose is run ahead to a sensor's stamp at most this far
 # roll/pitch rates are estimated from two states at least this far apart (the bridge can
@@ -25,6 +30,52 @@ TILT_RATE_MAX_RAD_S = 6.0
 
 # camera (x right, y down, z forward) -> body FLU: forward = z, left = -x, up = -y
 FLU_FROM_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+# ---------------------------------------------------------------- ENU <-> NED
+
+
+def ned_to_enu(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """A position or velocity from NED to ENU (the same map both ways)."""
+    return y, x, -z
+
+
+enu_to_ned = ned_to_enu  # swapping x/y and negating z is its own inverse
+
+
+def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
+    return wrap_angle(math.pi / 2 - yaw_ned_rad)
+
+
+yaw_enu_to_ned = yaw_ned_to_enu  # pi/2 - yaw is its own inverse
+
+
+def yaw_rate_ned_to_enu(yaw_rate_ned_rad_s: float) -> float:
+    """Clockwise-positive (about down) to counter-clockwise-positive (about up)."""
+    return -yaw_rate_ned_rad_s
+
+
+yaw_rate_enu_to_ned = yaw_rate_ned_to_enu
+
+
+def attitude_ned_to_enu(roll_frd_rad: float, pitch_frd_rad: float, yaw_ned_rad: float
+                        ) -> tuple[float, float, float]:
+    """Roll/pitch of FRD in NED to roll/pitch of FLU in ENU, and the yaw.
+
+    FRD->FLU flips y and z: roll keeps its sign (right wing down is positive in both,
+    about the forward axis); nose up is positive pitch in FRD, while in FLU a positive
+    rotation about +y (left) is nose *down*, so pitch changes sign.
+    """
+    return roll_frd_rad, -pitch_frd_rad, yaw_ned_to_enu(yaw_ned_rad)
+
+
+def attitude_enu_to_ned(roll_flu_rad: float, pitch_flu_rad: float, yaw_enu_rad: float
+                        ) -> tuple[float, float, float]:
+    """The inverse of :func:`attitude_ned_to_enu`."""
+    return roll_flu_rad, -pitch_flu_rad, yaw_enu_to_ned(yaw_enu_rad)
+
+
+# ---------------------------------------------------------------- rotations and poses
 
 
 def enu_from_flu(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:

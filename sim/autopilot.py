@@ -23,17 +23,18 @@ import math
 import threading
 import time
 import types
-from dataclasses import dataclass
 
 import numpy as np
 
+from foam_common import frames
+from foam_common.mavlink_wire import mavutil
+from foam_common.setpoints import SETPOINT_LOSS_S, VelocityTargetEnu
 from services.mavlink_bridge import core as mc
-from services.mavlink_bridge.wire import mavutil
-from sim.physics import Quadcopter, Setpoint
+from sim.physics import Quadcopter
 
 log = logging.getLogger(__name__)
 
-PX4_OFFBOARD_LOSS_S = 1.0  # COM_OF_LOSS_T
+PX4_OFFBOARD_LOSS_S = SETPOINT_LOSS_S  # COM_OF_LOSS_T
 PX4_OFFBOARD_MIN_STREAM = 2  # setpoints seen before OFFBOARD is accepted
 ARDUPILOT_GUIDED_TIMEOUT_S = 3.0  # GUID_TIMEOUT
 LANDED_Z_M = 0.4  # below this and not climbing or sinking: on the ground (sphere r 0.3 m)
@@ -56,12 +57,7 @@ DEFAULT_PARAMS: dict[str, dict[str, tuple[float, int]]] = {
 FIRMWARE = {"px4": (1, 14, 3), "ardupilot": (4, 5, 7)}
 
 
-@dataclass
-class Target:
-    vx_enu: float = 0.0
-    vy_enu: float = 0.0
-    vz_enu: float = 0.0
-    yaw_enu: float | None = None
+STOPPED = VelocityTargetEnu()  # zero velocity, the yaw kept (GUID_TIMEOUT)
 
 
 class AutopilotModel:
@@ -71,7 +67,8 @@ class AutopilotModel:
         self.kind = kind
         self.mode = start_mode or ("POSCTL" if kind == "px4" else "LOITER")
         self.armed = armed
-        self.target = Target()
+        self.target = STOPPED
+        self.keep_yaw = True  # the stream's yaw is ignored (YAW_IGNORE), or none came yet
         self.last_setpoint_s: float | None = None
         self.setpoints_seen = 0
         self.events: list[str] = []
@@ -99,9 +96,10 @@ class AutopilotModel:
             return
         if mask & mc.TypeMask.VX_IGNORE:
             return
-        e, n, u = mc.ned_to_enu(vx, vy, vz)
-        yaw_enu = None if mask & mc.TypeMask.YAW_IGNORE else mc.yaw_ned_to_enu(yaw)
-        self.target = Target(e, n, u, yaw_enu)
+        e, n, u = frames.ned_to_enu(vx, vy, vz)
+        self.keep_yaw = bool(mask & mc.TypeMask.YAW_IGNORE)
+        self.target = VelocityTargetEnu(e, n, 0.0 if self.keep_yaw else
+                                        frames.yaw_ned_to_enu(yaw), vz_enu_m_s=u)
         self.last_setpoint_s = now_s
         self.setpoints_seen += 1
 
@@ -162,36 +160,36 @@ class AutopilotModel:
         if self.kind == "px4" and self.mode == "OFFBOARD" and age > PX4_OFFBOARD_LOSS_S:
             self.mode = "POSCTL"  # COM_OBL_RC_ACT = 0: Position mode
             self.events.append(f"offboard lost after {age:.2f} s: POSCTL")
+        stopped = self.target == STOPPED and self.keep_yaw
         if self.kind == "ardupilot" and self.mode == "GUIDED" and \
-                age > ARDUPILOT_GUIDED_TIMEOUT_S and self.target != Target(yaw_enu=None):
-            self.target = Target()
+                age > ARDUPILOT_GUIDED_TIMEOUT_S and not stopped:
+            self.target, self.keep_yaw = STOPPED, True
             self.events.append(f"guided velocity timeout after {age:.2f} s: stopped")
 
-    def setpoint_for(self, quad: Quadcopter, altitude_m: float) -> Setpoint:
+    def setpoint_for(self, quad: Quadcopter, altitude_m: float) -> VelocityTargetEnu:
         """The physics setpoint: follow the stream in OFFBOARD/GUIDED, else hold."""
         flying = self.mode in ("OFFBOARD", "GUIDED")
-        yaw = quad.setpoint.yaw_rad
+        yaw = quad.setpoint.yaw_enu_rad
         on_ground = quad.pos[2] < LANDED_Z_M and abs(float(quad.vel[2])) < 0.2
         if self.armed and self.mode in ("AUTO.LAND", "LAND") and on_ground:
             self.armed = False  # both disarm by themselves once landed
             self.events.append("landed: disarmed")
         quad.motors_on = self.armed
         if not self.armed:
-            return Setpoint(0.0, 0.0, yaw, float(quad.pos[2]))
+            return VelocityTargetEnu(0.0, 0.0, yaw, float(quad.pos[2]))
         if self.takeoff_alt_m is not None:
             if quad.pos[2] < self.takeoff_alt_m - 0.3:  # the takeoff runs first
-                return Setpoint(0.0, 0.0, yaw, self.takeoff_alt_m)
+                return VelocityTargetEnu(0.0, 0.0, yaw, self.takeoff_alt_m)
             self.takeoff_alt_m = None
             if self.mode == "AUTO.TAKEOFF":
                 self.mode = "AUTO.LOITER"
         if flying:
             t = self.target
-            if t.yaw_enu is not None:
-                yaw = t.yaw_enu
-            return Setpoint(t.vx_enu, t.vy_enu, yaw, altitude_m, vz_m_s=t.vz_enu)
+            return VelocityTargetEnu(t.vx_enu_m_s, t.vy_enu_m_s, yaw if self.keep_yaw else
+                                     t.yaw_enu_rad, altitude_m, t.vz_enu_m_s)
         if self.mode in ("AUTO.LAND", "LAND"):
-            return Setpoint(0.0, 0.0, yaw, 0.0)
-        return Setpoint(0.0, 0.0, yaw, altitude_m)  # POSCTL / LOITER / BRAKE: hold
+            return VelocityTargetEnu(0.0, 0.0, yaw, 0.0)
+        return VelocityTargetEnu(0.0, 0.0, yaw, altitude_m)  # POSCTL / LOITER / BRAKE: hold
 
 
 class MavlinkAutopilot:
@@ -289,7 +287,7 @@ class MavlinkAutopilot:
         else:
             self.conn.mav.command_ack_send(msg.command, MAV_RESULT_FAILED)
 
-    def setpoint_for(self, quad: Quadcopter, altitude_m: float) -> Setpoint:
+    def setpoint_for(self, quad: Quadcopter, altitude_m: float) -> VelocityTargetEnu:
         sp = self.model.setpoint_for(quad, altitude_m)
         self._log_events()
         return sp
@@ -304,12 +302,13 @@ class MavlinkAutopilot:
         # PX4's stream sends it only with xy_valid && v_xy_valid; ArduPilot only with an
         # EKF origin
         if self.position_valid:
-            x, y, z = mc.enu_to_ned(*(float(v) for v in quad.pos))
-            vx, vy, vz = mc.enu_to_ned(*(float(v) for v in quad.vel))
+            x, y, z = frames.enu_to_ned(*(float(v) for v in quad.pos))
+            vx, vy, vz = frames.enu_to_ned(*(float(v) for v in quad.vel))
             self.conn.mav.local_position_ned_send(ms, x, y, z, vx, vy, vz)
-        roll, pitch = float(quad.roll), -float(quad.pitch)  # FLU/ENU -> FRD/NED
-        self.conn.mav.attitude_send(ms, roll, pitch, mc.yaw_enu_to_ned(float(quad.yaw)),
-                                    0.0, 0.0, -float(quad.yaw_rate_rad_s))
+        roll, pitch, yaw = frames.attitude_enu_to_ned(float(quad.roll), float(quad.pitch),
+                                                      float(quad.yaw))
+        self.conn.mav.attitude_send(ms, roll, pitch, yaw, 0.0, 0.0,
+                                    frames.yaw_rate_enu_to_ned(float(quad.yaw_rate_rad_s)))
 
     def close(self) -> None:
         self.conn.close()

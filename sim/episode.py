@@ -27,7 +27,8 @@ from foam_common.messages import (
     VehicleState,
     VelocityCommand,
 )
-from sim.physics import Camera, Lidar, Quadcopter, Scene, Setpoint, VehicleParams
+from foam_common.setpoints import SETPOINT_LOSS_S, VelocityTargetEnu, target_of_command
+from sim.physics import Camera, Lidar, Quadcopter, Scene, VehicleParams
 from sim.worlds import World
 
 log = logging.getLogger(__name__)
@@ -35,8 +36,6 @@ NS_PER_S = 1_000_000_000
 ACCEPTANCE_RADIUS_M = 1.0
 LANDED_START_Z_M = 0.31  # resting on the ground: the collision sphere's radius and a bit
 SOFT_TOUCH_M_S = 1.0  # ground contact slower than this is standing or landing, not a crash
-# like PX4's COM_OF_LOSS_T: a setpoint this old is dropped and the vehicle holds
-SETPOINT_LOSS_S = 1.0
 LOST_BEYOND_BOUNDS_M = 25.0  # this far outside the world's bounds the episode is lost
 
 
@@ -84,7 +83,7 @@ class Episode:
         self.start_landed = cfg.start_landed
         z0 = LANDED_START_Z_M if cfg.start_landed else world.altitude_m
         self.quad = Quadcopter(self.scene, self.params, sx, sy, z0, world.start_yaw_rad, pb_dt)
-        self.quad.setpoint = Setpoint(0.0, 0.0, world.start_yaw_rad, z0)
+        self.quad.setpoint = VelocityTargetEnu(0.0, 0.0, world.start_yaw_rad, z0)
         self.quad.motors_on = not cfg.start_landed
         self.arrived = False
         rng = np.random.default_rng(world.seed)
@@ -170,18 +169,11 @@ class Episode:
                 (self.stamp_ns - last.stamp_ns) / NS_PER_S > SETPOINT_LOSS_S:
             log.warning("no setpoint for %.1f s: holding", SETPOINT_LOSS_S)
             command = VelocityCommand(self.stamp_ns, last.seq, last.source_stamp_ns, 0.0,
-                                      last.course_rad, self.quad.setpoint.yaw_rad,
+                                      last.course_rad, self.quad.setpoint.yaw_enu_rad,
                                       last.altitude_m, True)
         if command is not None:
             self.last_command = command
-            if command.hold:
-                self.quad.setpoint = Setpoint(0.0, 0.0, self.quad.setpoint.yaw_rad,
-                                              command.altitude_m)
-            else:
-                v = command.speed_m_s
-                self.quad.setpoint = Setpoint(v * math.cos(command.course_rad),
-                                              v * math.sin(command.course_rad),
-                                              command.yaw_rad, command.altitude_m)
+            self.quad.setpoint = target_of_command(command, self.quad.setpoint.yaw_enu_rad)
         if latency_ms is not None:
             self.trace.latencies_ms.append(latency_ms)
 

@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 import pybullet as pb
 
+from foam_common.setpoints import VelocityTargetEnu
 from sim.worlds import Box, World
 
 log = logging.getLogger(__name__)
@@ -360,17 +361,6 @@ class Scene:
 # ---------------------------------------------------------------- the vehicle
 
 
-@dataclass
-class Setpoint:
-    """ENU velocity and yaw; altitude held, or a climb rate when ``vz_m_s`` is given."""
-
-    vx_m_s: float = 0.0
-    vy_m_s: float = 0.0
-    yaw_rad: float = 0.0
-    altitude_m: float = 2.0
-    vz_m_s: float | None = None
-
-
 def _vee(m: np.ndarray) -> np.ndarray:
     return np.array([m[2, 1], m[0, 2], m[1, 0]])
 
@@ -397,7 +387,7 @@ class Quadcopter:
         self.vel_integral = np.zeros(2)
         self.prev_vel_error = np.zeros(2)
         self.yaw_sp = yaw
-        self.setpoint = Setpoint(0.0, 0.0, yaw, z)
+        self.setpoint = VelocityTargetEnu(0.0, 0.0, yaw, z)
         self.read()
 
     def read(self) -> None:
@@ -415,13 +405,13 @@ class Quadcopter:
         """One physics step: controller, forces, integration."""
         p, sp, dt, cid = self.p, self.setpoint, self.dt, self.scene.cid
         # velocity and altitude loops -> desired acceleration (world)
-        err = np.array([sp.vx_m_s, sp.vy_m_s]) - self.vel[:2]
+        err = np.array([sp.vx_enu_m_s, sp.vy_enu_m_s]) - self.vel[:2]
         self.vel_integral = np.clip(self.vel_integral + err * dt, -2.0, 2.0)
         d_err = (err - self.prev_vel_error) / dt
         self.prev_vel_error = err
         a_xy = p.vel_p * err + p.vel_i * self.vel_integral + p.vel_d * np.clip(d_err, -20, 20)
-        vz_sp = float(np.clip(p.z_p * (sp.altitude_m - self.pos[2]) if sp.vz_m_s is None
-                              else sp.vz_m_s, -p.vz_max_m_s, p.vz_max_m_s))
+        vz_sp = float(np.clip(p.z_p * (sp.altitude_m - self.pos[2]) if sp.vz_enu_m_s is None
+                              else sp.vz_enu_m_s, -p.vz_max_m_s, p.vz_max_m_s))
         a_z = p.vz_p * (vz_sp - self.vel[2])
         # thrust vector with the tilt and thrust limits (vertical has priority)
         f_max = p.thrust_to_weight * p.mass_kg * G
@@ -433,7 +423,7 @@ class Quadcopter:
             f_xy = f_xy * (lim / n)
         f = np.array([f_xy[0], f_xy[1], f_z])
         # yaw setpoint moves at a bounded rate
-        dyaw = (sp.yaw_rad - self.yaw_sp + math.pi) % (2 * math.pi) - math.pi
+        dyaw = (sp.yaw_enu_rad - self.yaw_sp + math.pi) % (2 * math.pi) - math.pi
         self.yaw_sp += float(np.clip(dyaw, -p.yaw_rate_max_rad_s * dt, p.yaw_rate_max_rad_s * dt))
         # desired attitude: body z along f, heading yaw_sp
         zb = f / np.linalg.norm(f)

@@ -10,7 +10,7 @@ Firmware quirks, hidden here so nobody else meets them:
   ArduPilot rotates body velocities by yaw only and reads yaw as *relative* in body
   frames. LOCAL_NED means the same on both, so we use nothing else.
 - Yaw. NED yaw is clockwise from north; ENU yaw counter-clockwise from east:
-  ``yaw_ned = pi/2 - yaw_enu``.
+  ``yaw_ned = pi/2 - yaw_enu`` (``foam_common.frames`` holds every conversion).
 - Altitude. We send velocity + yaw (type mask 2503): PX4 and ArduPilot both take it, and
   ArduPilot refuses a mix of position and velocity fields. Altitude is held by a climb
   rate from the altitude error, computed here.
@@ -24,40 +24,19 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import IntFlag
 
 from foam_common.config import BridgeConfig
+from foam_common.frames import (
+    attitude_ned_to_enu,
+    enu_to_ned,
+    ned_to_enu,
+    yaw_enu_to_ned,
+    yaw_rate_ned_to_enu,
+)
 from foam_common.messages import LidarScan, VehicleState, VelocityCommand
-from foam_common.sectors import wrap_angle
-
-# ---------------------------------------------------------------- frames
-
-
-def ned_to_enu(x: float, y: float, z: float) -> tuple[float, float, float]:
-    """A position or velocity from NED to ENU (the same map both ways)."""
-    return y, x, -z
-
-
-enu_to_ned = ned_to_enu  # swapping x/y and negating z is its own inverse
-
-
-def yaw_ned_to_enu(yaw_ned: float) -> float:
-    return wrap_angle(math.pi / 2 - yaw_ned)
-
-
-yaw_enu_to_ned = yaw_ned_to_enu  # pi/2 - yaw is its own inverse
-
-
-def attitude_ned_to_enu(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
-    """Roll/pitch of FRD in NED to roll/pitch of FLU in ENU, and the yaw.
-
-    FRD->FLU flips y and z: roll keeps its sign (right wing down is positive in both,
-    about the forward axis), pitch keeps its sign (nose up positive in FRD/NED; in FLU
-    a positive rotation about +y (left) is nose *down*), so pitch changes sign.
-    """
-    return roll, -pitch, yaw_ned_to_enu(yaw)
-
+from foam_common.setpoints import target_of_command
 
 # ---------------------------------------------------------------- the type mask
 
@@ -182,15 +161,16 @@ def vehicle_state(stamp_ns: int, seq: int, pos_ned: tuple[float, float, float],
     r, p, y = attitude_ned_to_enu(roll, pitch, yaw_ned)
     return VehicleState(stamp_ns=stamp_ns, seq=seq, position_enu_m=ned_to_enu(*pos_ned),
                         velocity_enu_m_s=ned_to_enu(*vel_ned), roll_rad=r, pitch_rad=p,
-                        yaw_rad=y, yaw_rate_rad_s=-yaw_rate_ned, armed=armed, mode=mode)
+                        yaw_rad=y, yaw_rate_rad_s=yaw_rate_ned_to_enu(yaw_rate_ned),
+                        armed=armed, mode=mode)
 
 
 # ---------------------------------------------------------------- the envelope
 
 
 @dataclass(frozen=True)
-class Setpoint:
-    """What goes on the wire: LOCAL_NED velocity and yaw."""
+class LocalNedSetpoint:
+    """What goes on the wire (SET_POSITION_TARGET_LOCAL_NED): velocity and yaw."""
 
     vx_ned: float
     vy_ned: float
@@ -203,7 +183,7 @@ class Setpoint:
 class Decision:
     """Per setpoint tick: what to send, and which state the link is in."""
 
-    setpoint: Setpoint | None  # None: send nothing (the autopilot's failsafe governs)
+    setpoint: LocalNedSetpoint | None  # None: send nothing (the autopilot's failsafe governs)
     link: str  # streaming | hold (stale command: zero velocity) | lost | waiting
     reason: str
     clamped: bool = False
@@ -225,7 +205,7 @@ def decide(cfg: BridgeConfig, command: VelocityCommand | None, command_age_s: fl
     """
     if state is None:
         return Decision(None, "waiting", "no vehicle state yet")
-    hold = Setpoint(0.0, 0.0, _climb(cfg, state, state.position_enu_m[2]),
+    hold = LocalNedSetpoint(0.0, 0.0, _climb(cfg, state, state.position_enu_m[2]),
                     yaw_enu_to_ned(state.yaw_rad))
     if command is None:
         return Decision(None, "waiting", "no command yet")
@@ -238,11 +218,12 @@ def decide(cfg: BridgeConfig, command: VelocityCommand | None, command_age_s: fl
     alt = min(max(command.altitude_m, cfg.altitude_min_m), cfg.altitude_max_m)
     clamped = alt != command.altitude_m
     if command.hold:
-        hold = Setpoint(0.0, 0.0, _climb(cfg, state, alt), yaw_enu_to_ned(state.yaw_rad))
+        hold = LocalNedSetpoint(0.0, 0.0, _climb(cfg, state, alt), yaw_enu_to_ned(state.yaw_rad))
         return Decision(hold, "streaming", "hold requested", clamped)
     speed = min(max(command.speed_m_s, 0.0), cfg.max_speed_m_s)
     clamped |= speed != command.speed_m_s
-    ve, vn = speed * math.cos(command.course_rad), speed * math.sin(command.course_rad)
+    target = target_of_command(replace(command, speed_m_s=speed), state.yaw_rad)
+    ve, vn = target.vx_enu_m_s, target.vy_enu_m_s
     if cfg.geofence_radius_m > 0 and home_enu is not None:
         dx = state.position_enu_m[0] - home_enu[0]
         dy = state.position_enu_m[1] - home_enu[1]
@@ -254,7 +235,7 @@ def decide(cfg: BridgeConfig, command: VelocityCommand | None, command_age_s: fl
                 vn -= out * dy / r
                 clamped = True
     vx, vy, _ = enu_to_ned(ve, vn, 0.0)
-    sp = Setpoint(vx, vy, _climb(cfg, state, alt), yaw_enu_to_ned(command.yaw_rad))
+    sp = LocalNedSetpoint(vx, vy, _climb(cfg, state, alt), yaw_enu_to_ned(target.yaw_enu_rad))
     return Decision(sp, "streaming", "clamped" if clamped else "ok", clamped)
 
 

@@ -10,10 +10,10 @@ from pathlib import Path
 from foam_common import messages as m
 from foam_common.bus import Latest
 from foam_common.config import FoamConfig
+from foam_common.mavlink_wire import mavutil
 from foam_common.runtime import NS_PER_S, now_ns
 from foam_common.service import Service, service_main
 from services.mavlink_bridge import core
-from services.mavlink_bridge.wire import mavutil
 
 REOPEN_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 5.0)
 HEARTBEAT_PERIOD_S = 1.0

@@ -135,7 +135,7 @@ def test_a_recorded_log_replays_into_the_graph(router_endpoint, tmp_path):
 
 def _signed_link(port: int, key: bytes | None):
     """The autopilot's end of a UDP link, with a signing key or without."""
-    from services.mavlink_bridge.wire import mavutil
+    from foam_common.mavlink_wire import mavutil
 
     conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
                                       source_component=1)
@@ -145,7 +145,7 @@ def _signed_link(port: int, key: bytes | None):
 
 
 def _heartbeats_from_the_bridge(conn, seconds: float) -> list:
-    from services.mavlink_bridge.wire import mavutil
+    from foam_common.mavlink_wire import mavutil
 
     got, end = [], time.monotonic() + seconds
     last_hb = 0.0
@@ -229,7 +229,7 @@ class _SerialAutopilot:
         import os
         import select
 
-        from services.mavlink_bridge.wire import mavutil
+        from foam_common.mavlink_wire import mavutil
 
         mav = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         t0 = time.monotonic()

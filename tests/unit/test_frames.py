@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from foam_common import frames
 from foam_common.frames import FLU_FROM_CAMERA, enu_from_flu, pose_at
-from foam_common.messages import VehicleState
+from foam_common.messages import VehicleState, VelocityCommand
+from foam_common.setpoints import target_of_command
 
 
 def st(stamp_ms: float, pitch_deg: float = 0.0, x: float = 0.0, vx: float = 0.0,
@@ -67,3 +70,35 @@ def test_two_states_microseconds_apart_give_no_wild_rate():
     # and a real but extreme rate is capped at a multirotor's
     fast = pose_at((st(0, 0.0), st(10, 30.0)), 110_000_000)  # 3000 deg/s, 0.1 s ahead
     assert abs(fast.pitch_rad - math.radians(30.0)) <= 6.0 * 0.1 + 1e-9
+
+
+@pytest.mark.parametrize("enu, ned", [
+    ((1.0, 2.0, 3.0), (2.0, 1.0, -3.0)), ((0.0, -5.0, 0.5), (-5.0, 0.0, -0.5))])
+def test_enu_ned_table(enu, ned):
+    assert frames.enu_to_ned(*enu) == ned
+    assert frames.ned_to_enu(*ned) == enu
+
+
+@pytest.mark.parametrize("yaw_enu_deg, yaw_ned_deg", [
+    (0, 90), (90, 0), (180, -90), (-90, 180), (45, 45)])
+def test_yaw_table(yaw_enu_deg, yaw_ned_deg):
+    got = math.degrees(frames.yaw_enu_to_ned(math.radians(yaw_enu_deg)))
+    assert (got - yaw_ned_deg + 180) % 360 - 180 == pytest.approx(0, abs=1e-9)
+
+
+def test_attitude_round_trips_between_ned_and_enu():
+    ned = (0.1, 0.2, 2.5)
+    enu = frames.attitude_ned_to_enu(*ned)
+    assert enu[1] == -0.2  # FRD nose-up is FLU nose-down
+    back = frames.attitude_enu_to_ned(*enu)
+    assert back[:2] == ned[:2] and math.cos(back[2] - ned[2]) == pytest.approx(1.0)
+    assert frames.yaw_rate_enu_to_ned(frames.yaw_rate_ned_to_enu(0.7)) == 0.7
+
+
+def test_a_command_becomes_one_velocity_target_and_a_hold_keeps_the_yaw():
+    cmd = VelocityCommand(1, 1, 1, 4.0, math.pi / 2, 0.3, 2.5, False)
+    t = target_of_command(cmd, yaw_now_enu_rad=1.0)
+    assert (t.vx_enu_m_s, t.vy_enu_m_s) == pytest.approx((0.0, 4.0), abs=1e-12)
+    assert (t.yaw_enu_rad, t.altitude_m, t.vz_enu_m_s) == (0.3, 2.5, None)
+    held = target_of_command(replace(cmd, hold=True), yaw_now_enu_rad=1.0)
+    assert (held.vx_enu_m_s, held.vy_enu_m_s, held.yaw_enu_rad) == (0.0, 0.0, 1.0)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from foam_common import frames
 from foam_common.config import load_config
 from foam_common.messages import LidarScan, VehicleState, VelocityCommand
 from services.mavlink_bridge import core
@@ -38,20 +39,6 @@ def roundtrip(build):
 def test_type_mask_table(kw, mask):
     assert core.type_mask(**kw) == mask
     assert mask & mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE
-
-
-@pytest.mark.parametrize("enu, ned", [
-    ((1.0, 2.0, 3.0), (2.0, 1.0, -3.0)), ((0.0, -5.0, 0.5), (-5.0, 0.0, -0.5))])
-def test_enu_ned_table(enu, ned):
-    assert core.enu_to_ned(*enu) == ned
-    assert core.ned_to_enu(*ned) == enu
-
-
-@pytest.mark.parametrize("yaw_enu_deg, yaw_ned_deg", [
-    (0, 90), (90, 0), (180, -90), (-90, 180), (45, 45)])
-def test_yaw_table(yaw_enu_deg, yaw_ned_deg):
-    got = math.degrees(core.yaw_enu_to_ned(math.radians(yaw_enu_deg)))
-    assert (got - yaw_ned_deg + 180) % 360 - 180 == pytest.approx(0, abs=1e-9)
 
 
 def test_px4_and_ardupilot_modes():
@@ -91,7 +78,7 @@ def test_the_setpoint_survives_pymavlink_encoding():
     assert msg.type_mask == 2503 and msg.coordinate_frame == 1
     assert (msg.vx, msg.vy) == pytest.approx((sp.vx_ned, sp.vy_ned), abs=1e-6)
     assert math.hypot(msg.vx, msg.vy) == pytest.approx(3.0, abs=1e-5)
-    assert msg.yaw == pytest.approx(core.yaw_enu_to_ned(0.3), abs=1e-6)
+    assert msg.yaw == pytest.approx(frames.yaw_enu_to_ned(0.3), abs=1e-6)
 
 
 def test_stale_then_lost_then_fresh():
@@ -150,7 +137,7 @@ def test_state_from_ned_telemetry():
 
 
 def test_the_apm_capture_yields_no_exception_and_no_telemetry(shared_data):
-    from services.mavlink_bridge.wire import mavutil
+    from foam_common.mavlink_wire import mavutil
 
     data = (shared_data / "apm_capture.mavlink").read_bytes()
     rx = mavutil.mavlink.MAVLink(None)

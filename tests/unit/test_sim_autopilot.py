@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from foam_common.mavlink_wire import mavutil
 from services.mavlink_bridge import core
-from services.mavlink_bridge.wire import mavutil
 from sim.autopilot import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, AutopilotModel
 
 M = mavutil.mavlink
@@ -43,11 +43,11 @@ def test_ardupilot_guided_stops_after_three_seconds_and_stays_guided():
     ap = AutopilotModel("ardupilot")
     assert ap.on_command(0.0, M.MAV_CMD_DO_SET_MODE, GUIDED) == 0
     stream(ap, 0.0, 1.0)
-    assert ap.target.vy_enu == 2.0  # NED x (north) is ENU y
+    assert ap.target.vy_enu_m_s == 2.0  # NED x (north) is ENU y
     ap.tick(3.9)
-    assert ap.target.vy_enu == 2.0
+    assert ap.target.vy_enu_m_s == 2.0
     ap.tick(4.1)
-    assert ap.mode == "GUIDED" and ap.target.vy_enu == 0.0
+    assert ap.mode == "GUIDED" and ap.target.vy_enu_m_s == 0.0
 
 
 def test_arming_and_body_frames():
@@ -66,11 +66,11 @@ class _Quad:
     def __init__(self, z: float, vz: float = 0.0) -> None:
         import numpy as np
 
-        from sim.physics import Setpoint
+        from foam_common.setpoints import VelocityTargetEnu
 
         self.pos = np.array([0.0, 0.0, z])
         self.vel = np.array([0.0, 0.0, vz])
-        self.setpoint = Setpoint(0.0, 0.0, 0.0, z)
+        self.setpoint = VelocityTargetEnu(0.0, 0.0, 0.0, z)
         self.motors_on = True
 
 
@@ -91,9 +91,9 @@ def test_ardupilot_takes_off_before_velocity_setpoints_count_then_lands_and_disa
     ap.on_setpoint(0.1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, core.MASK_VELOCITY_YAW, 3.0, 0.0,
                    0.0, 0.0)
     low = ap.setpoint_for(_Quad(0.5), 2.0)
-    assert (low.vx_m_s, low.altitude_m) == (0.0, 2.0)  # climbing, not yet travelling
+    assert (low.vx_enu_m_s, low.altitude_m) == (0.0, 2.0)  # climbing, not yet travelling
     high = ap.setpoint_for(_Quad(1.9), 2.0)
-    assert high.vy_m_s == 3.0  # north in NED is y in ENU: the setpoint counts now
+    assert high.vy_enu_m_s == 3.0  # north in NED is y in ENU: the setpoint counts now
     ap.on_command(1.0, mavutil.mavlink.MAV_CMD_NAV_LAND, [0] * 7)
     landed = _Quad(0.31)
     ap.setpoint_for(landed, 2.0)
