@@ -36,7 +36,7 @@ def main() -> None:
     cfg = load_config(overrides=[*planner_preset("foam"), f"sim.world={world_name}",
                                  f"sim.speed_m_s={speed}", f"sim.world_seed={seed}",
                                  *sys.argv[4:]], env={})
-    ep = Episode(build_world(world_name, seed), cfg.sim, hfov_deg=cfg.camera.hfov_deg)
+    ep = Episode(build_world(world_name, seed), cfg.sim, hfov_deg=cfg.sectors.hfov_deg)
     pipe = Pipeline(cfg)
     states: deque = deque(maxlen=2)
     pipe.planner.set_goal(ep.goal(), None)

@@ -82,9 +82,11 @@ class NaiveCamera:
 
 
 def bench_camera(frames: list[np.ndarray]) -> dict:
-    core = CameraCore(load_config(overrides=["camera.mode=foam"], env={}).camera)
-    paper = CameraCore(load_config(overrides=["camera.mode=paper"], env={}).camera)
-    metric = CameraCore(load_config(overrides=["camera.mode=foam"], env={}).camera)
+    foam_cfg = load_config(overrides=["camera.mode=foam"], env={})
+    paper_cfg = load_config(overrides=["camera.mode=paper"], env={})
+    core = CameraCore(foam_cfg.camera, foam_cfg.sectors)
+    paper = CameraCore(paper_cfg.camera, paper_cfg.sectors)
+    metric = CameraCore(foam_cfg.camera, foam_cfg.sectors)
     naive = NaiveCamera()
     ours_ms, paper_ms, naive_ms, metric_ms = [], [], [], []
     for k, f in enumerate(frames):
@@ -113,7 +115,8 @@ def bench_camera(frames: list[np.ndarray]) -> dict:
 
 
 def bench_lidar(n: int) -> dict:
-    core = LidarCore(load_config(env={}).lidar)
+    cfg = load_config(env={})
+    core = LidarCore(cfg.lidar, cfg.sectors)
     rng = np.random.default_rng(1)
     beams = 1440
     scans = []

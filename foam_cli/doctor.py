@@ -431,8 +431,7 @@ def camera_checks(cfg: FoamConfig, source: str, n_frames: int, fov_target: str |
                             cfg.planner.camera_timeout_s, float(stack.mean()),
                             float((stack >= 250).mean()), float((stack <= 5).mean()),
                             float(statistics.median(corners)),
-                            cc.min_features_per_sector * cc.sectors, exposure)
-    out.append(dc.fov_config_check(cc.hfov_deg, cfg.lidar.hfov_deg))
+                            cc.min_features_per_sector * cfg.sectors.count, exposure)
     if fov_target:
         try:
             width_m, dist_m, left, right = (float(v) for v in fov_target.split(","))
@@ -440,7 +439,7 @@ def camera_checks(cfg: FoamConfig, source: str, n_frames: int, fov_target: str |
         except ValueError as exc:
             raise SystemExit(f"foam doctor: --fov-target {fov_target!r}: {exc} "
                              f"(e.g. --fov-target 1.0,2.0,110,530)") from None
-        out.append(dc.fov_check(hfov, cc.hfov_deg))
+        out.append(dc.fov_check(hfov, cfg.sectors.hfov_deg))
     if snapshot:
         img = cv2.cvtColor(frames[-1], cv2.COLOR_GRAY2BGR)
         for u in range(0, w, 50):

@@ -318,17 +318,9 @@ def camera_checks(frames: int, width: int, height: int, want_wh: tuple[int, int]
 def fov_check(measured_deg: float, configured_deg: float) -> Check:
     err = abs(measured_deg - configured_deg) / configured_deg
     return Check("camera", "field of view", OK if err <= 0.05 else WARN if err <= 0.10 else FAIL,
-                 f"{measured_deg:.1f} deg measured, camera.hfov_deg = {configured_deg:g}",
-                 f"set camera.hfov_deg = lidar.hfov_deg = {measured_deg:.0f}: a sector must "
-                 f"cover the same bearings in the image and in the scan")
-
-
-def fov_config_check(camera_hfov_deg: float, lidar_hfov_deg: float) -> Check:
-    same = math.isclose(camera_hfov_deg, lidar_hfov_deg)
-    return Check("camera", "fov settings", OK if same else FAIL,
-                 f"camera.hfov_deg {camera_hfov_deg:g}, lidar.hfov_deg {lidar_hfov_deg:g}",
-                 "eq. 3 fuses sector k of the camera with sector k of the lidar: both must "
-                 "span the same field of view")
+                 f"{measured_deg:.1f} deg measured, sectors.hfov_deg = {configured_deg:g}",
+                 f"set sectors.hfov_deg = {measured_deg:.0f}: a sector must cover the same "
+                 f"bearings in the image and in the scan")
 
 
 # ---------------------------------------------------------------- clocks

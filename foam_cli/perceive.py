@@ -44,17 +44,15 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = load_config(overrides=[f"camera.sectors={args.sectors}",
-                                 f"lidar.sectors={args.sectors}", f"camera.mode={args.mode}",
-                                 f"camera.hfov_deg={args.hfov_deg}",
-                                 f"lidar.hfov_deg={args.hfov_deg}", *args.set])
+    cfg = load_config(overrides=[f"sectors.count={args.sectors}", f"camera.mode={args.mode}",
+                                 f"sectors.hfov_deg={args.hfov_deg}", *args.set])
     try:
         source = FileSource(args.source, args.fps, args.rotate)
     except SourceError as exc:
         raise SystemExit(f"foam perceive: {exc}") from None
     if args.speed is not None and (args.mode != "foam" or args.speed <= 0):
         raise SystemExit("foam perceive: --speed needs --mode foam and a speed > 0 m/s")
-    core = CameraCore(cfg.camera)
+    core = CameraCore(cfg.camera, cfg.sectors)
     frames = []
     last = None
     for frame in source.frames():
@@ -76,17 +74,17 @@ def run(args: argparse.Namespace) -> int:
         last = (frame.gray, core.last_depth, occ)
     if not frames:
         raise SystemExit(f"foam perceive: {args.source} gave no frames")
-    result = {"frames": frames, "sectors": cfg.camera.sectors, "mode": cfg.camera.mode,
+    result = {"frames": frames, "sectors": cfg.sectors.count, "mode": cfg.camera.mode,
               "source": args.source}
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(result))
     if args.plot:
         plot_occupancy(result, args.plot)
         if args.speed is not None and last is not None and last[1] is not None:
-            plot_depth(last, cfg.camera.hfov_deg, str(Path(args.plot).with_suffix("")) +
+            plot_depth(last, cfg.sectors.hfov_deg, str(Path(args.plot).with_suffix("")) +
                        "_depth.png")
     occ = np.array([f["occupancy"] for f in frames])
-    print(f"{len(frames)} frames, {cfg.camera.sectors} sectors ({cfg.camera.mode} mode); "
+    print(f"{len(frames)} frames, {cfg.sectors.count} sectors ({cfg.camera.mode} mode); "
           f"mean occupancy per sector: {np.round(occ.mean(axis=0), 3).tolist()}")
     return 0
 

@@ -41,15 +41,14 @@ def run(args: argparse.Namespace) -> int:
         from sim.worlds import build_world
 
         ep = Episode(build_world(cfg.sim.world, cfg.sim.world_seed), cfg.sim,
-                     hfov_deg=cfg.camera.hfov_deg)
+                     hfov_deg=cfg.sectors.hfov_deg)
         rec = None
         if args.record or args.view:
-            import math
 
             from services.recorder.view import EpisodeRecording
 
             rec = EpisodeRecording(args.record or "", cfg.vehicle_id,
-                                   math.radians(cfg.camera.hfov_deg), cfg.record.jpeg_quality,
+                                   cfg.sectors.hfov_rad, cfg.record.jpeg_quality,
                                    cfg.record.chunk_kb, cfg.record.port if args.view else 0)
         try:
             result = Pipeline(cfg).run(ep, tap=rec.tap if rec else None)

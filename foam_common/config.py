@@ -69,11 +69,23 @@ class ZenohConfig:
 
 
 @dataclass(frozen=True)
+class SectorsConfig:
+    """The one sector geometry: the camera's field of view, split into ``count`` sectors,
+    which the lidar keeps, the planner fuses and the sim's camera renders."""
+
+    count: int = opt(9, "number of sectors M across the field of view", odd=True, lo=1, hi=63)
+    hfov_deg: float = opt(90.0, "the camera's horizontal field of view, centred on the nose",
+                          lo=10.0, hi=170.0)
+
+    @property
+    def hfov_rad(self) -> float:
+        return math.radians(self.hfov_deg)
+
+
+@dataclass(frozen=True)
 class CameraConfig:
     mode: str = opt("foam", "paper = the paper exactly; foam = with extensions",
                     choices=ALGORITHM_MODES)
-    sectors: int = opt(9, "number of sectors M across the image", odd=True, lo=1, hi=63)
-    hfov_deg: float = opt(90.0, "horizontal field of view", lo=10.0, hi=170.0)
     max_corners: int = opt(300, "Shi-Tomasi: corners per detection", lo=1, hi=5000)
     quality_level: float = opt(0.01, "Shi-Tomasi quality level", lo=1e-4, hi=1.0)
     min_distance_px: float = opt(8.0, "Shi-Tomasi minimum corner spacing", lo=1.0, hi=200.0)
@@ -125,9 +137,6 @@ class CameraConfig:
 class LidarConfig:
     mode: str = opt("foam", "paper = eq. 2 exactly (every return counts); foam = with the "
                     "ground filter", choices=ALGORITHM_MODES)
-    sectors: int = opt(9, "number of sectors M (must match the camera's)", odd=True, lo=1, hi=63)
-    hfov_deg: float = opt(90.0, "field of view kept: must equal camera.hfov_deg (one sector "
-                          "geometry for both)", lo=10.0, hi=170.0)
     d_max_m: float = opt(10.0, "eq. 2 effective depth d_max", lo=0.5, hi=100.0)
     epsilon: float = opt(1e-6, "eq. 2 epsilon", lo=0.0, hi=1.0)
     range_min_m: float = opt(0.05, "returns shorter than this are no return", lo=0.0, hi=5.0)
@@ -312,6 +321,7 @@ class RosConfig:
 
 SECTIONS: dict[str, type] = {
     "zenoh": ZenohConfig,
+    "sectors": SectorsConfig,
     "camera": CameraConfig,
     "lidar": LidarConfig,
     "planner": PlannerConfig,
@@ -326,6 +336,7 @@ SECTIONS: dict[str, type] = {
 class FoamConfig:
     vehicle_id: str = DEFAULT_VEHICLE_ID
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    sectors: SectorsConfig = field(default_factory=SectorsConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -444,11 +455,18 @@ def _check_rules(where: str, value: Any, meta: Mapping[str, Any]) -> None:
         raise ConfigError(f"{where} = {value!r}: must be odd (a median sector looks ahead)")
 
 
+MOVED = {"camera.sectors": "sectors.count", "lidar.sectors": "sectors.count",
+         "camera.hfov_deg": "sectors.hfov_deg", "lidar.hfov_deg": "sectors.hfov_deg"}
+
+
 def _build_section(name: str, cls: type, values: Mapping[str, Any]) -> Any:
     hints = typing.get_type_hints(cls)
     known = {f.name: f for f in dataclasses.fields(cls)}
     kwargs = {}
     for key, raw in values.items():
+        if f"{name}.{key}" in MOVED:
+            raise ConfigError(f"{name}.{key}: moved to {MOVED[f'{name}.{key}']} (one sector "
+                              f"geometry for camera, lidar, planner and sim)")
         if key not in known:
             raise ConfigError(f"{name}.{key}: unknown setting (known: {', '.join(known)})")
         v = _parse(f"{name}.{key}", hints[key], raw)
@@ -478,13 +496,6 @@ def parse_faults(text: str, where: str = "sim.faults") -> list[tuple[str, float]
 
 def _cross_checks(cfg: FoamConfig) -> None:
     parse_faults(cfg.sim.faults)
-    if cfg.camera.sectors != cfg.lidar.sectors:
-        raise ConfigError(f"lidar.sectors = {cfg.lidar.sectors}: must equal camera.sectors "
-                          f"({cfg.camera.sectors}); the planner fuses sector by sector")
-    if cfg.camera.hfov_deg != cfg.lidar.hfov_deg:
-        raise ConfigError(f"lidar.hfov_deg = {cfg.lidar.hfov_deg:g}: must equal camera.hfov_deg "
-                          f"({cfg.camera.hfov_deg:g}); camera and lidar share one sector "
-                          f"geometry, and the sim's camera renders camera.hfov_deg")
     if abs(cfg.planner.w_camera + cfg.planner.w_lidar - 1.0) > 1e-6:
         raise ConfigError(f"planner.w_camera + planner.w_lidar = "
                           f"{cfg.planner.w_camera + cfg.planner.w_lidar:g}: must be 1 (eq. 3)")

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from foam_common.config import SimConfig, parse_faults, parse_resolution
+from foam_common.config import SectorsConfig, SimConfig, parse_faults, parse_resolution
 from foam_common.messages import (
     EpisodeResult,
     Goal,
@@ -61,8 +61,9 @@ class Trace:
 class Episode:
     def __init__(self, world: World, cfg: SimConfig, speed_m_s: float | None = None,
                  params: VehicleParams | None = None, use_egl: bool | None = None,
-                 camera: bool = True, lidar: bool = True, hfov_deg: float = 90.0) -> None:
-        """``hfov_deg`` is the camera's field of view: ``camera.hfov_deg``, the setting
+                 camera: bool = True, lidar: bool = True,
+                 hfov_deg: float = SectorsConfig().hfov_deg) -> None:
+        """``hfov_deg`` is the camera's field of view: ``sectors.hfov_deg``, the setting
         the camera and lidar cores split into sectors."""
         if cfg.physics_hz % cfg.control_hz:
             raise ValueError(f"sim.physics_hz = {cfg.physics_hz} must be a multiple of "

@@ -80,13 +80,13 @@ def _run_inproc(task: Task) -> tuple[dict, list[tuple[float, float]]]:
     cfg = task.config()
     camera, lidar = sensors_used(cfg)
     ep = Episode(build_world(task.world, task.seed), cfg.sim, camera=camera, lidar=lidar,
-                 hfov_deg=cfg.camera.hfov_deg)
+                 hfov_deg=cfg.sectors.hfov_deg)
     recording = None
     if task.record:
         from services.recorder.view import EpisodeRecording
 
         recording = EpisodeRecording(str(task.recording), cfg.vehicle_id,
-                                     math.radians(cfg.camera.hfov_deg), cfg.record.jpeg_quality,
+                                     cfg.sectors.hfov_rad, cfg.record.jpeg_quality,
                                      cfg.record.chunk_kb)
     try:
         r = Pipeline(cfg).run(ep, tap=recording.tap if recording else None)

@@ -7,7 +7,6 @@ imposes on the services, so in lockstep both give the same trajectory.
 
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 from collections.abc import Callable
@@ -26,10 +25,9 @@ class Pipeline:
     """Camera, lidar and planner cores, fed tick by tick."""
 
     def __init__(self, cfg: FoamConfig) -> None:
-        self.camera = CameraCore(cfg.camera)
-        self.lidar = LidarCore(cfg.lidar)
-        self.planner = PlannerCore(cfg.planner, cfg.camera.sectors,
-                                   math.radians(cfg.camera.hfov_deg))
+        self.camera = CameraCore(cfg.camera, cfg.sectors)
+        self.lidar = LidarCore(cfg.lidar, cfg.sectors)
+        self.planner = PlannerCore(cfg.planner, cfg.sectors.count, cfg.sectors.hfov_rad)
         self.camera_occ: SectorOccupancy | None = None
         self.lidar_occ: SectorOccupancy | None = None
         self.decisions: list = []

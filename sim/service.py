@@ -68,7 +68,7 @@ class SimService(Service):
     """The pybullet simulator: vehicle, camera, lidar, worlds, episodes."""
 
     name = "sim"
-    sections = ("sim",)
+    sections = ("sectors", "sim")
 
     def setup(self) -> None:
         k = self.keys
@@ -133,7 +133,7 @@ class SimService(Service):
             self.episode.close()
         world = build_world(world_name, seed)
         self.episode = Episode(world, self.cfg.sim, speed_m_s=speed,
-                               hfov_deg=self.cfg.camera.hfov_deg)
+                               hfov_deg=self.cfg.sectors.hfov_deg)
         self.log.info("episode: world %s seed %d, %.1f m/s, renderer %s", world.name, seed,
                       speed, self.episode.scene.renderer_name)
         self._goal_sent = False

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from foam_common.config import CameraConfig, resolve_switch
+from foam_common.config import CameraConfig, SectorsConfig, resolve_switch
 from foam_common.frames import Pose, pose_at
 from foam_common.messages import Image, SectorOccupancy, VehicleState
 from foam_common.sectors import (
@@ -76,9 +76,9 @@ class FeatureFlow:
 class CameraCore:
     """Stateful over frames; time is passed in with every frame."""
 
-    def __init__(self, cfg: CameraConfig) -> None:
+    def __init__(self, cfg: CameraConfig, geometry: SectorsConfig) -> None:
         self.cfg = cfg
-        self.m = cfg.sectors
+        self.m, self.hfov = geometry.count, geometry.hfov_rad
         self.track = resolve_switch(cfg.track_features, cfg.mode)
         self.derotate = resolve_switch(cfg.derotate, cfg.mode)
         self.unknown_sparse = resolve_switch(cfg.unknown_when_sparse, cfg.mode)
@@ -87,7 +87,7 @@ class CameraCore:
         self.metric = resolve_switch(cfg.metric_depth, cfg.mode) and self.track
         # positions kept per track (newest last): eq. 1's span, or the parallax's
         self._n_hist = max(cfg.flow_frames, cfg.depth_frames if self.metric else 0) + 1
-        self._rays = corridor_rays(self.m, math.radians(cfg.hfov_deg))
+        self._rays = corridor_rays(self.m, self.hfov)
         win = (cfg.lk_window_px, cfg.lk_window_px)
         self._lk_params = dict(winSize=win, maxLevel=cfg.lk_levels,
                         criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
@@ -209,16 +209,16 @@ class CameraCore:
 
     # ------------------------------------------------------------ entry point
 
-    def process(self, frame: np.ndarray, stamp_ns: int, *, hfov_rad: float | None = None,
-                yaw_rate_rad_s: float = 0.0, roll_rad: float = 0.0,
-                pitch_rad: float = 0.0, pose: Pose | None = None) -> SectorOccupancy | None:
+    def process(self, frame: np.ndarray, stamp_ns: int, *, yaw_rate_rad_s: float = 0.0,
+                roll_rad: float = 0.0, pitch_rad: float = 0.0, pose: Pose | None = None
+                ) -> SectorOccupancy | None:
         """Eq. 1 for one frame. ``frame`` is (H, W) uint8 grayscale. ``pose``: where the
         camera's vehicle was at ``stamp_ns`` (the metric depth needs it). None for a
         frozen frame (identical to the previous one): the camera is then stale."""
         if frame.ndim != 2 or frame.dtype != np.uint8:
             raise ValueError(f"frame: expected (H, W) uint8 grayscale, got {frame.shape} "
                              f"{frame.dtype}")
-        hfov = math.radians(self.cfg.hfov_deg) if hfov_rad is None else hfov_rad
+        hfov = self.hfov
         if self._frames and self._frames[-1][0].shape != frame.shape:
             self.reset()  # a resolution change invalidates every track
         if self._frames and np.array_equal(self._frames[-1][0], frame):
@@ -354,4 +354,8 @@ def perceive_image(core: CameraCore, image: Image,
         state = states[-1]
         kw = dict(yaw_rate_rad_s=state.yaw_rate_rad_s, roll_rad=state.roll_rad,
                   pitch_rad=state.pitch_rad, pose=pose_at(states, image.stamp_ns))
-    return core.process(image.to_array(), image.stamp_ns, hfov_rad=image.hfov_rad, **kw)
+    if not math.isclose(image.hfov_rad, core.hfov, rel_tol=1e-6):
+        raise ValueError(f"the image's field of view is {math.degrees(image.hfov_rad):.1f} deg, "
+                         f"sectors.hfov_deg {math.degrees(core.hfov):.1f}: one field of view "
+                         f"for the camera that took it and the node that perceives it")
+    return core.process(image.to_array(), image.stamp_ns, **kw)

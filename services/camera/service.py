@@ -26,11 +26,11 @@ class CameraService(Service):
     """Camera perception: Shi-Tomasi + pyramidal LK, eq. 1, per sector."""
 
     name = "camera"
-    sections = ("camera",)
+    sections = ("sectors", "camera")
 
     def setup(self) -> None:
         c = self.cfg.camera
-        self.core = CameraCore(c)
+        self.core = CameraCore(c, self.cfg.sectors)
         # the two newest states: the depth takes the pose at each frame's stamp
         self.states: deque[m.VehicleState] = deque(maxlen=2)
         self.bus.subscribe(self.keys.state, m.VehicleState,
@@ -93,7 +93,7 @@ class CameraService(Service):
         image = m.Image(stamp_ns=stamp_ns, seq=self._seq, width_px=gray.shape[1],
                         height_px=gray.shape[0], encoding="mono8",
                         data=np.ascontiguousarray(gray).tobytes(),
-                        hfov_rad=np.radians(self.cfg.camera.hfov_deg))
+                        hfov_rad=self.cfg.sectors.hfov_rad)
         if self.cfg.camera.perceive:
             self._perceive(image)
         self._maybe_publish_image(image, gray)

@@ -36,7 +36,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from foam_common.config import LidarConfig, resolve_switch
+from foam_common.config import LidarConfig, SectorsConfig, resolve_switch
 from foam_common.frames import pose_at
 from foam_common.messages import LidarScan, SectorOccupancy, VehicleState
 from foam_common.sectors import (
@@ -52,10 +52,9 @@ FREE_RANGE_M = 30.0  # beyond this a corridor counts as free (+inf): 3x d_max
 
 
 class LidarCore:
-    def __init__(self, cfg: LidarConfig) -> None:
+    def __init__(self, cfg: LidarConfig, geometry: SectorsConfig) -> None:
         self.cfg = cfg
-        self.m = cfg.sectors
-        self.hfov = math.radians(cfg.hfov_deg)
+        self.m, self.hfov = geometry.count, geometry.hfov_rad
         # an extension: eq. 2 as written counts every return, the ground's too
         self.filter_ground = resolve_switch(cfg.filter_ground, cfg.mode)
         self._geometry_key: tuple | None = None

@@ -19,11 +19,11 @@ class LidarService(Service):
     """Lidar perception: FOV crop, d_max, eq. 2, free corridors."""
 
     name = "lidar"
-    sections = ("lidar",)
+    sections = ("sectors", "lidar")
 
     def setup(self) -> None:
         c = self.cfg.lidar
-        self.core = LidarCore(c)
+        self.core = LidarCore(c, self.cfg.sectors)
         # the two newest states: the attitude is extrapolated to each scan's stamp
         self.states: deque[m.VehicleState] = deque(maxlen=2)
         self.bus.subscribe(self.keys.state, m.VehicleState,

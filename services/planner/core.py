@@ -536,7 +536,9 @@ class PlannerCore:
 
     def _usable(self, occ: SectorOccupancy | None, now_ns: int, timeout_s: float,
                 weight: float) -> SectorOccupancy | None:
-        if occ is None or weight <= 0 or occ.sectors != self.m:
+        # perception configured with another geometry (an off-board node) is not fused
+        if occ is None or weight <= 0 or occ.sectors != self.m or \
+                not math.isclose(occ.hfov_rad, self.hfov, rel_tol=1e-6):
             return None
         return None if is_stale(occ.stamp_ns, now_ns, timeout_s) else occ
 

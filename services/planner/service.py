@@ -10,7 +10,6 @@ wall time since the last one: the core then sees a stale state and stops.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 
@@ -27,11 +26,11 @@ class PlannerService(Service):
     """Fusion (eq. 3) and local planning."""
 
     name = "planner"
-    sections = ("planner",)
+    sections = ("sectors", "planner")
 
     def setup(self) -> None:
         c = self.cfg
-        self.core = PlannerCore(c.planner, c.camera.sectors, math.radians(c.camera.hfov_deg))
+        self.core = PlannerCore(c.planner, c.sectors.count, c.sectors.hfov_rad)
         self.wake = threading.Event()  # a state, or (decide_on = any) an occupancy arrived
         on_occupancy = self.wake if c.planner.decide_on == "any" else None
         self.camera: Latest[m.SectorOccupancy] = self.bus.latest(

@@ -10,7 +10,6 @@ chunk but the last readable (``foam replay`` reads what is there and says how fa
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import queue
 import time
@@ -55,7 +54,7 @@ class RecorderService(Service):
         self.server = foxglove.start_server(name=f"foam {self.cfg.vehicle_id}", host=c.host,
                                             port=c.port, context=self.ctx) if c.view else None
         self.view = FoxgloveView(self.ctx, self.cfg.vehicle_id,
-                                 math.radians(self.cfg.camera.hfov_deg), c.jpeg_quality)
+                                 self.cfg.sectors.hfov_rad, c.jpeg_quality)
         self.queue: queue.Queue[tuple[str, bytes, int]] = queue.Queue(maxsize=c.queue)
         self.bus.subscribe_raw(c.keys, self._on_sample)
         self._t0 = time.monotonic()

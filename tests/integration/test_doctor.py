@@ -189,7 +189,7 @@ def test_camera_from_a_video_file(tmp_path):
     assert c["camera/corners"]["status"] == "ok" and c["camera/exposure"]["status"] == "ok"
     fov = c["camera/field of view"]
     assert fov["status"] == "FAIL" and fov["measured"].startswith("53.1 deg")
-    assert "camera.hfov_deg = lidar.hfov_deg = 53" in fov["advice"]
+    assert "sectors.hfov_deg = 53" in fov["advice"]
     assert rc == 1 and cv2.imread(str(tmp_path / "snap.png")).shape == (480, 640, 3)
 
     rc, c = doctor("camera", "--camera-source", str(tmp_path / "cap.avi"))

@@ -137,7 +137,7 @@ def test_an_obstacle_falls_in_the_same_sector_for_the_rendered_camera_and_the_sc
     cfg = load_config(overrides=["sim.pixel_noise=0", "sim.lidar_noise_m=0",
                                  "sim.textureless=true", "sim.camera_resolution=320x240"],
                       env={})
-    fov = math.radians(cfg.camera.hfov_deg)
+    fov = cfg.sectors.hfov_rad
     empty = Episode(open_field(), cfg.sim)
     bg = empty.camera.render(empty.quad)[110].astype(int)
     empty.close()
@@ -157,7 +157,7 @@ def test_an_obstacle_falls_in_the_same_sector_for_the_rendered_camera_and_the_sc
         cols = np.flatnonzero(np.abs(row - bg) > 20)
         assert cols.size, f"pole at {deg:.1f} deg not in the image"
         camera_sector = int(sector_of_column(np.median(cols), row.size, 9, fov))
-        lidar = LidarCore(cfg.lidar).process(scan)
+        lidar = LidarCore(cfg.lidar, cfg.sectors).process(scan)
         lidar_sector = int(np.argmin(lidar.nearest_range_m))
         assert math.isfinite(lidar.nearest_range_m[lidar_sector])
         assert camera_sector == lidar_sector, f"bearing {deg:.1f} deg"
@@ -240,7 +240,8 @@ def test_rendered_frames_show_texture_and_give_corners(world, tmp_path):
         if world == "pole":  # fly close enough for the pole to fill some columns
             for _ in range(60):
                 fly(ep, 1 / 30, command(ep, 4.0))
-        core = CameraCore(load_config(env={}).camera)
+        cfg = load_config(env={})
+        core = CameraCore(cfg.camera, cfg.sectors)
         for _ in range(4):  # flow needs a few frames
             image, _ = ep.sensors()
             while image is None:
@@ -267,9 +268,9 @@ def test_a_textureless_pole_gives_no_corners_on_its_face():
     def corners_on_pole(textureless: bool) -> int:
         ep = Episode(open_field(pole), sim_cfg(f"sim.textureless={textureless}"))
         try:
-            core = CameraCore(load_config(overrides=["camera.mode=foam",
-                                                     "camera.horizon_band=false"],
-                                          env={}).camera)
+            cfg = load_config(overrides=["camera.mode=foam", "camera.horizon_band=false"],
+                              env={})
+            core = CameraCore(cfg.camera, cfg.sectors)
             for _ in range(4):
                 image, _ = ep.sensors()
                 if image is not None:

@@ -22,7 +22,8 @@ def texture(seed: int = 0, w: int = W + 200, h: int = H + 200) -> np.ndarray:
 
 
 def core(*overrides: str) -> CameraCore:
-    return CameraCore(load_config(overrides=list(overrides), env={}).camera)
+    cfg = load_config(overrides=list(overrides), env={})
+    return CameraCore(cfg.camera, cfg.sectors)
 
 
 def run_shift(c: CameraCore, dx: float, dy: float, frames: int = 6, **kw):

@@ -116,11 +116,12 @@ def test_the_profile_sees_obstacles_and_no_view_outside_the_field():
 
 
 def test_the_core_publishes_a_profile_with_poses_and_eq1_alone_without():
-    cfg = load_config(overrides=["camera.mode=foam"], env={}).camera
+    full = load_config(overrides=["camera.mode=foam"], env={})
+    cfg = full.camera
     rng = np.random.default_rng(5)
     base = rng.integers(0, 255, (H // 8, W // 8)).astype(np.uint8)
     tex = np.kron(base, np.ones((8, 8), np.uint8))
-    metric, plain = CameraCore(cfg), CameraCore(cfg)
+    metric, plain = CameraCore(cfg, full.sectors), CameraCore(cfg, full.sectors)
     for k in range(10):
         frame = np.roll(tex, 2 * k, axis=1)  # a sideways slide: parallax everywhere
         pose = Pose(k * 33_333_333, np.array([0.0, -0.1 * k, 2.0]), 0.0, 0.0, 0.0)

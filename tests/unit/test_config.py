@@ -12,16 +12,16 @@ from foam_common.config import ConfigError, load_config, planner_preset, resolve
 def test_defaults_load():
     cfg = load_config(env={})
     assert cfg.vehicle_id == "uav1"
-    assert cfg.camera.sectors == 9 and cfg.lidar.d_max_m == 10.0
+    assert cfg.sectors.count == 9 and cfg.lidar.d_max_m == 10.0
     assert cfg.zenoh.mode == "client"
 
 
 def test_layers_file_then_env_then_command_line(tmp_path):
     f = tmp_path / "foam.toml"
     f.write_text('vehicle_id = "uav7"\n[planner]\nspeed_m_s = 5.0\nw_camera = 0.3\n'
-                 'w_lidar = 0.7\n[camera]\nsectors = 7\n[lidar]\nsectors = 7\n')
+                 'w_lidar = 0.7\n[sectors]\ncount = 7\n')
     cfg = load_config(f, env={})
-    assert (cfg.vehicle_id, cfg.planner.speed_m_s, cfg.camera.sectors) == ("uav7", 5.0, 7)
+    assert (cfg.vehicle_id, cfg.planner.speed_m_s, cfg.sectors.count) == ("uav7", 5.0, 7)
     cfg = load_config(f, env={"FOAM_PLANNER_SPEED_M_S": "6", "FOAM_VEHICLE_ID": "uav8"})
     assert (cfg.vehicle_id, cfg.planner.speed_m_s) == ("uav8", 6.0)
     cfg = load_config(f, ["planner.speed_m_s=7.5"], env={"FOAM_PLANNER_SPEED_M_S": "6"})
@@ -42,8 +42,9 @@ def test_zenoh_endpoints_from_environment():
 
 
 @pytest.mark.parametrize("override, message", [
-    ("camera.sectors=8", r"camera.sectors = 8: must be odd"),
-    ("camera.sectors=0", r"camera.sectors = 0: must be in \[1, 63\]"),
+    ("sectors.count=8", r"sectors.count = 8: must be odd"),
+    ("camera.sectors=9", r"camera.sectors: moved to sectors.count"),
+    ("sectors.count=0", r"sectors.count = 0: must be in \[1, 63\]"),
     ("zenoh.mode=server", r"zenoh.mode = 'server': must be one of router, peer, client"),
     ("planner.speed_m_s=fast", r"planner.speed_m_s = 'fast': must be a number"),
     ("planner.speed_m_s=nan", r"must be a finite number"),

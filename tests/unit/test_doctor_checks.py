@@ -151,4 +151,3 @@ def test_camera_judgement():
     assert bad["resolution"].status == dc.WARN
     assert bad["frame rate"].status == dc.FAIL
     assert bad["exposure"].status == dc.FAIL and bad["corners"].status == dc.FAIL
-    assert dc.fov_config_check(90, 70).status == dc.FAIL

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from foam_common.config import load_config
+from foam_common.config import SectorsConfig, load_config
 from foam_common.messages import LidarScan
 from services.lidar.core import LidarCore
 
@@ -28,7 +28,8 @@ def beam(bearing_deg: float) -> int:
 
 
 def core(*overrides: str) -> LidarCore:
-    return LidarCore(load_config(overrides=list(overrides), env={}).lidar)
+    cfg = load_config(overrides=list(overrides), env={})
+    return LidarCore(cfg.lidar, cfg.sectors)
 
 
 def test_a_single_return_fills_exactly_its_sector_with_eq2():
@@ -140,9 +141,10 @@ def _check_real(occ, ranges, angles, cfg) -> None:
     assert p.sum() == pytest.approx(1.0, abs=1e-4) or p.sum() == 0.0
     from foam_common.sectors import sector_of_bearing
 
-    sec = sector_of_bearing(angles, cfg.sectors, math.radians(cfg.hfov_deg))
+    geometry = SectorsConfig()
+    sec = sector_of_bearing(angles, geometry.count, geometry.hfov_rad)
     valid = np.isfinite(ranges) & (ranges >= cfg.range_min_m) & (ranges <= 40.0)
-    for i in range(cfg.sectors):
+    for i in range(geometry.count):
         mine = ranges[(sec == i) & valid]
         want = mine.min() if mine.size else math.inf
         assert occ.nearest_range_m[i] == pytest.approx(want)
