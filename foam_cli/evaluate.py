@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from foam_common.config import PLANNER_PRESETS, ConfigError
+from foam_common.config import PLANNER_PRESETS, ConfigError, flag_overrides
 from sim.evaluation import Task, run_all
 from sim.metrics import aggregate, markdown_table
 from sim.worlds import BUILDERS
@@ -111,11 +111,8 @@ def run(args: argparse.Namespace) -> int:
         planners = parse_list(args.planners, list(PLANNER_PRESETS), "planner")
         speeds = parse_speeds(args.speeds)
         seeds = parse_seeds(args.seeds)
-        overrides = list(args.set)
-        if args.camera:
-            overrides.append(f"sim.camera_resolution={args.camera}")
-        if args.fault:
-            overrides.append(f"sim.faults={args.fault}")
+        overrides = [*args.set, *flag_overrides(args, (("camera", "sim.camera_resolution"),
+                                                       ("fault", "sim.faults")))]
         from foam_common.config import load_config
 
         load_config(overrides=overrides, env={})  # refuse a bad --set before running

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from foam_common import messages as m
 from foam_common.bus import DEFAULT_ENDPOINT, Bus, open_session, router_config
-from foam_common.config import ConfigError, load_config, planner_preset
+from foam_common.config import ConfigError, flag_overrides, load_config, planner_preset
 from foam_common.keys import Keys, SimKeys
 from foam_common.runtime import Shutdown
 
@@ -70,6 +70,13 @@ class Child:
                  f", log {self.log_path}" if self.log_path else "")
 
 
+# paced by the wall clock (real time, or an autopilot over MAVLink), the planner decides as
+# soon as perception answers; in lockstep it decides on the state, as in-process
+LAUNCH_FLAGS = (("world", "sim.world"), ("speed", "sim.speed_m_s"), ("seed", "sim.world_seed"),
+                ("realtime", "planner.decide_on=any"), ("autopilot", "planner.decide_on=any"),
+                ("realtime", "sim.lockstep=false"))
+
+
 class Launcher:
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
@@ -77,19 +84,8 @@ class Launcher:
         self.children: list[Child] = []
         self.endpoint = args.listen or DEFAULT_ENDPOINT
         self.run_dir = Path(args.run_dir) if args.run_dir else None
-        self.overrides = list(planner_preset(args.planner)) + list(args.set or [])
-        if args.world:
-            self.overrides.append(f"sim.world={args.world}")
-        if args.speed is not None:
-            self.overrides += [f"sim.speed_m_s={args.speed}"]
-        if args.seed is not None:
-            self.overrides.append(f"sim.world_seed={args.seed}")
-        if getattr(args, "realtime", False) or getattr(args, "autopilot", None):
-            # paced by the wall clock: decide as soon as perception answers (in lockstep the
-            # planner decides on the state, as the in-process pipeline does)
-            self.overrides.append("planner.decide_on=any")
-        if getattr(args, "realtime", False):
-            self.overrides.append("sim.lockstep=false")
+        self.overrides = [*planner_preset(args.planner), *(args.set or []),
+                          *flag_overrides(args, LAUNCH_FLAGS)]
         # refuse a bad configuration here, before any process starts
         self.cfg = load_config(args.config, self.overrides)
         self.services = [s.strip() for s in args.services.split(",") if s.strip()]

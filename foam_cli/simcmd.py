@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from foam_common.bus import add_session_args, config_from_args, exit_on_config_error
-from foam_common.config import planner_preset
+from foam_common.config import flag_overrides, planner_preset
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -29,9 +29,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    extra = [f"sim.world={args.world}", f"sim.world_seed={args.seed}"]
-    if args.speed is not None:
-        extra.append(f"sim.speed_m_s={args.speed}")
+    extra = flag_overrides(args, (("world", "sim.world"), ("seed", "sim.world_seed"),
+                                  ("speed", "sim.speed_m_s")))
     if args.planner:
         extra += list(planner_preset(args.planner))
     cfg = exit_on_config_error(lambda: config_from_args(args, extra))

@@ -173,7 +173,6 @@ class PlannerConfig:
         "sectors on the way are as free as the median (false = Algorithm 1's yaw <- currYaw)")
     speed_m_s: float = opt(4.5, "cruise speed (a goal may set its own)", lo=0.0, hi=30.0)
     altitude_m: float = opt(2.0, "flight altitude (a goal may set its own)", lo=0.2, hi=500.0)
-    acceptance_radius_m: float = opt(1.0, "arrived within this of the goal", lo=0.05, hi=50.0)
     goal_directed: bool | None = opt(None, "desired sector from the goal (auto: foam)")
     carrot_m: float = opt(6.0, "look-ahead of the carrot on the start-goal line", lo=0.5,
                           hi=100.0)
@@ -377,6 +376,28 @@ PLANNER_PRESETS: dict[str, tuple[str, ...]] = {
                                                 f"planner.{s}=false")
        for s in SECTOR_SWITCHES},
 }
+
+
+Flags = Sequence[tuple[str, str]]
+
+
+def flag_overrides(args: Any, flags: Flags) -> list[str]:
+    """Command-line flags as ``section.field=value`` overrides, in the order of ``flags``.
+
+    Each pair is (attribute of ``args``, target). A target ``section.field`` takes the
+    flag's value (``true`` for a store_true flag); a target ``section.field=value`` is set
+    as written whenever the flag is given. Flags left unset (None or False) set nothing.
+    """
+    out = []
+    for attr, target in flags:
+        value = getattr(args, attr, None)
+        if value is None or value is False:
+            continue
+        if "=" in target:
+            out.append(target)
+        else:
+            out.append(f"{target}={'true' if value is True else value}")
+    return out
 
 
 def planner_preset(name: str) -> tuple[str, ...]:

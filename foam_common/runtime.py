@@ -55,26 +55,6 @@ class Shutdown:
         return self.event.wait(timeout_s)
 
 
-class RateLoop:
-    """Calls come back at a fixed rate; an overrun skips ahead instead of bursting."""
-
-    def __init__(self, rate_hz: float, shutdown: Shutdown) -> None:
-        self.period_s = 1.0 / rate_hz
-        self.shutdown = shutdown
-        self._next = time.monotonic()
-        self.overruns = 0
-
-    def sleep(self) -> bool:
-        """Wait for the next tick; False once shutdown is requested."""
-        self._next += self.period_s
-        delay = self._next - time.monotonic()
-        if delay < 0:
-            self.overruns += 1
-            self._next = time.monotonic()
-            return not self.shutdown.requested
-        return not self.shutdown.wait(delay)
-
-
 class RateLimitedLog:
     """Logs a recurring problem at most once per ``interval_s``, with the count since."""
 

@@ -27,7 +27,7 @@ from foam_common.bus import (
     config_from_args,
     exit_on_config_error,
 )
-from foam_common.config import FoamConfig, log_effective
+from foam_common.config import Flags, FoamConfig, flag_overrides, log_effective
 from foam_common.runtime import Counters, Shutdown, Transitions, setup_logging
 
 WATCHDOG_PERIOD_S = 1.0
@@ -113,8 +113,8 @@ class Service:
 
 
 def service_main(cls: type[Service], add_args: Callable[[argparse.ArgumentParser], None]
-                 | None = None, extra_overrides: Callable[[argparse.Namespace], list[str]]
-                 | None = None, argv: Sequence[str] | None = None) -> int:
+                 | None = None, flags: Flags = (), argv: Sequence[str] | None = None) -> int:
+    """``flags``: the service's own flags as config targets (:func:`flag_overrides`)."""
     parser = argparse.ArgumentParser(prog=f"foam-{cls.name}", description=cls.__doc__)
     if add_args:
         add_args(parser)
@@ -125,7 +125,7 @@ def service_main(cls: type[Service], add_args: Callable[[argparse.ArgumentParser
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
     cfg = exit_on_config_error(
-        lambda: config_from_args(args, extra_overrides(args) if extra_overrides else ()))
+        lambda: config_from_args(args, flag_overrides(args, flags)))
     cls.preflight(cfg)
     if args.check_config:
         sections = ("zenoh", *cls.sections)

@@ -383,27 +383,14 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="with --autopilot: start disarmed on the ground (foam-mavlink --arm)")
 
 
-def overrides(args: argparse.Namespace) -> list[str]:
-    out = []
-    if args.world:
-        out.append(f"sim.world={args.world}")
-    if args.seed is not None:
-        out.append(f"sim.world_seed={args.seed}")
-    if args.speed is not None:
-        out.append(f"sim.speed_m_s={args.speed}")
-    if args.realtime or args.autopilot:
-        out.append("sim.lockstep=false")
-    if args.autopilot:
-        out.append(f"sim.autopilot={args.autopilot}")
-    if args.mavlink:
-        out.append(f"sim.mavlink={args.mavlink}")
-    if args.start_landed:
-        out.append("sim.start_landed=true")
-    return out
+FLAGS = (("world", "sim.world"), ("seed", "sim.world_seed"), ("speed", "sim.speed_m_s"),
+         ("realtime", "sim.lockstep=false"), ("autopilot", "sim.lockstep=false"),
+         ("autopilot", "sim.autopilot"), ("mavlink", "sim.mavlink"),
+         ("start_landed", "sim.start_landed"))
 
 
 def main(argv: list[str] | None = None) -> int:
-    return service_main(SimService, add_args, overrides, argv)
+    return service_main(SimService, add_args, FLAGS, argv)
 
 
 if __name__ == "__main__":

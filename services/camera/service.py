@@ -154,23 +154,13 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-mode", choices=["paper", "foam"], help="camera.mode")
 
 
-def overrides(args: argparse.Namespace) -> list[str]:
-    out = []
-    if args.source:
-        out.append(f"camera.source={args.source}")
-    if args.publish_image:
-        out.append("camera.publish_image=true")
-    if args.capture_only:
-        out += ["camera.publish_image=true", "camera.perceive=false"]
-    if args.jpeg:
-        out.append("camera.publish_jpeg=true")
-    if args.camera_mode:
-        out.append(f"camera.mode={args.camera_mode}")
-    return out
+FLAGS = (("source", "camera.source"), ("publish_image", "camera.publish_image"),
+         ("capture_only", "camera.publish_image=true"), ("capture_only", "camera.perceive=false"),
+         ("jpeg", "camera.publish_jpeg"), ("camera_mode", "camera.mode"))
 
 
 def main(argv: list[str] | None = None) -> int:
-    return service_main(CameraService, add_args, overrides, argv)
+    return service_main(CameraService, add_args, FLAGS, argv)
 
 
 if __name__ == "__main__":

@@ -90,13 +90,11 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--baud", type=int, help="RPLIDAR baud rate (S1: 256000, A1/A2: 115200)")
 
 
-def overrides(args: argparse.Namespace) -> list[str]:
-    out = [f"lidar.source={args.source}"] if args.source else []
-    return out + ([f"lidar.baud={args.baud}"] if args.baud else [])
+FLAGS = (("source", "lidar.source"), ("baud", "lidar.baud"))
 
 
 def main(argv: list[str] | None = None) -> int:
-    return service_main(LidarService, add_args, overrides, argv)
+    return service_main(LidarService, add_args, FLAGS, argv)
 
 
 if __name__ == "__main__":

@@ -363,21 +363,14 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--land-on-arrival", action="store_true")
 
 
-def overrides(args: argparse.Namespace) -> list[str]:
-    out = []
-    for flag, field in (("connection", "connection"), ("baud", "baud"), ("rate", "replay_rate"),
-                        ("takeoff", "takeoff_m")):
-        if getattr(args, flag) is not None:
-            out.append(f"bridge.{field}={getattr(args, flag)}")
-    for flag, field in (("replay", "replay"), ("arm", "arm"),
-                        ("land_on_arrival", "land_on_arrival")):
-        if getattr(args, flag):
-            out.append(f"bridge.{field}=true")
-    return out
+FLAGS = (("connection", "bridge.connection"), ("baud", "bridge.baud"),
+         ("rate", "bridge.replay_rate"), ("takeoff", "bridge.takeoff_m"),
+         ("replay", "bridge.replay"), ("arm", "bridge.arm"),
+         ("land_on_arrival", "bridge.land_on_arrival"))
 
 
 def main(argv: list[str] | None = None) -> int:
-    return service_main(BridgeService, add_args, overrides, argv)
+    return service_main(BridgeService, add_args, FLAGS, argv)
 
 
 if __name__ == "__main__":

@@ -241,9 +241,6 @@ class PlannerCore:
         self.fast.reset()
         self._bendyruler = baselines.BendyRuler()
 
-    def clear_goal(self) -> None:
-        self.goal = None
-
     # ------------------------------------------------------------ one decision
 
     def step(self, now_ns: int, state: VehicleState | None, camera: SectorOccupancy | None,

@@ -87,7 +87,7 @@ class PlannerService(Service):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return service_main(PlannerService, None, None, argv)
+    return service_main(PlannerService, None, (), argv)
 
 
 if __name__ == "__main__":

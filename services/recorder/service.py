@@ -112,17 +112,11 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, help="the view's port (default 8765)")
 
 
-def overrides(args: argparse.Namespace) -> list[str]:
-    out = [f"record.file={args.out}"] if args.out else []
-    if args.view:
-        out.append("record.view=true")
-    if args.port is not None:
-        out.append(f"record.port={args.port}")
-    return out
+FLAGS = (("out", "record.file"), ("view", "record.view"), ("port", "record.port"))
 
 
 def main(argv: list[str] | None = None) -> int:
-    return service_main(RecorderService, add_args, overrides, argv)
+    return service_main(RecorderService, add_args, FLAGS, argv)
 
 
 if __name__ == "__main__":

@@ -86,7 +86,7 @@ class RosMirror(Service):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return service_main(RosMirror, None, None, argv)
+    return service_main(RosMirror, None, (), argv)
 
 
 if __name__ == "__main__":

@@ -87,22 +87,6 @@ def test_planner_presets_are_valid_and_unknown_names_are_refused():
         planner_preset("best")
 
 
-def test_the_rate_loop_keeps_its_period_and_stops_on_shutdown():
-    import time
-
-    from foam_common.runtime import RateLoop, Shutdown
-
-    stop = Shutdown(install=False)
-    loop = RateLoop(50.0, stop)
-    t0 = time.monotonic()
-    ticks = 0
-    while loop.sleep() and ticks < 10:
-        ticks += 1
-    assert ticks == 10 and time.monotonic() - t0 >= 0.18  # 10 periods of 20 ms
-    stop.set()
-    assert loop.sleep() is False
-
-
 @pytest.mark.parametrize("override, message", [
     ("lidar.source=usb0", "lidar.source = 'usb0': must be 'zenoh' or 'serial:/dev/PORT'"),
     ("lidar.source=serial:", "lidar.source = 'serial:'"),
@@ -113,3 +97,22 @@ def test_the_rate_loop_keeps_its_period_and_stops_on_shutdown():
 def test_deployment_settings_are_checked_at_start(override, message):
     with pytest.raises(ConfigError, match=re.escape(message)):
         load_config(overrides=[override], env={})
+
+
+def test_flags_become_overrides_in_order_and_unset_flags_set_nothing():
+    import argparse
+
+    from foam_common.config import flag_overrides
+
+    flags = (("source", "camera.source"), ("capture_only", "camera.publish_image=true"),
+             ("capture_only", "camera.perceive=false"), ("seed", "sim.world_seed"),
+             ("jpeg", "camera.publish_jpeg"))
+    args = argparse.Namespace(source="/dev/video2", capture_only=True, seed=0, jpeg=False)
+    assert flag_overrides(args, flags) == ["camera.source=/dev/video2",
+                                           "camera.publish_image=true", "camera.perceive=false",
+                                           "sim.world_seed=0"]
+    none = argparse.Namespace(source=None, capture_only=False, seed=None, jpeg=False)
+    assert flag_overrides(none, flags) == []
+    cfg = load_config(overrides=flag_overrides(args, flags), env={})
+    assert (cfg.camera.source, cfg.camera.perceive, cfg.sim.world_seed) == ("/dev/video2",
+                                                                           False, 0)
