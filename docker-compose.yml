@@ -111,6 +111,18 @@ services:
       <<: *env
       FOAM_SERVICE: record
 
+  # ------------------------------------------------ ROS 2 (profile ros)
+  # COMPOSE_PROFILES=sim,ros docker compose up: scan, image, odometry and command as ROS 2
+  # topics for rmw_zenoh nodes on the same router (docs/observability.md)
+
+  ros:
+    <<: *foam
+    profiles: [ros]
+    command: ["foam-ros", "--config", "/etc/foam/sim.toml"]
+    environment:
+      <<: *env
+      FOAM_SERVICE: ros
+
   # ------------------------------------------------ the real vehicle (profile vehicle)
 
   camera-vehicle:

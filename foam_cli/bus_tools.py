@@ -23,6 +23,7 @@ from foam_common.bus import (
     router_config,
 )
 from foam_common.codec import DecodeError, decode
+from foam_common.manifests import MANIFESTS
 from foam_common.runtime import Shutdown, now_ns
 from foam_common.service import WATCHDOG_PERIOD_S, SystemdNotifier
 
@@ -123,20 +124,27 @@ def run_status(args: argparse.Namespace) -> int:
     if missing:
         print(f"not live: {', '.join(missing)} (live: {', '.join(live) or 'none'})")
         return 1
+    # each service's declared keys against its manifest (foam_common/manifests.py)
+    differs = {name: MANIFESTS[name].differences(bus.keys, status[name])
+               if name in MANIFESTS and name in status else ["no manifest" if name in status
+                                                               else "no status reply"]
+               for name in live}
     if args.json:
         for name in live:
-            print(json.dumps(status.get(name, {"service": name})))
+            print(json.dumps({**status.get(name, {"service": name}),
+                              "manifest": differs[name] or "ok"}))
         return 0
     if not live:
         print(f"no live services for vehicle {cfg.vehicle_id}")
         return 1
-    print(f"{'service':<10} {'mode':<14} {'in':>8} {'out':>8} {'dropped':>8} {'rejected':>8}")
+    print(f"{'service':<10} {'mode':<14} {'in':>8} {'out':>8} {'dropped':>8} {'rejected':>8} "
+          f"manifest")
     for name in live:
         s = status.get(name, {})
         c = s.get("counters", {})
         print(f"{name:<10} {s.get('mode', '?')!s:<14} {c.get('received', '-'):>8} "
               f"{c.get('published', '-'):>8} {c.get('dropped', '-'):>8} "
-              f"{c.get('rejected', '-'):>8}")
+              f"{c.get('rejected', '-'):>8} {'; '.join(differs[name]) or 'ok'}")
     return 0
 
 

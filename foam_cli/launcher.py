@@ -13,10 +13,8 @@ import argparse
 import json
 import logging
 import os
-import shutil
 import signal
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -26,6 +24,7 @@ from foam_common import messages as m
 from foam_common.bus import DEFAULT_ENDPOINT, Bus, open_session, router_config
 from foam_common.config import ConfigError, flag_overrides, load_config, planner_preset
 from foam_common.keys import Keys, SimKeys
+from foam_common.manifests import console_script
 from foam_common.runtime import Shutdown
 
 log = logging.getLogger("foam.up")
@@ -34,21 +33,6 @@ DEFAULT_SERVICES = ("camera", "lidar", "planner", "sim")
 SIM_MAVLINK_PORT = 14550
 STOP_GRACE_S = 5.0
 RESTART_DELAY_S = 1.0
-
-
-def console_script(name: str) -> list[str]:
-    """The command that runs a console script: beside this Python first, then PATH."""
-    local = Path(sys.executable).parent / name
-    if local.exists():
-        return [str(local)]
-    found = shutil.which(name)
-    if found:
-        return [found]
-    modules = {"foam-camera": "services.camera.service", "foam-lidar": "services.lidar.service",
-               "foam-planner": "services.planner.service", "foam-sim": "sim.service",
-               "foam-mavlink": "services.mavlink_bridge.service",
-               "foam-record": "services.recorder.service"}
-    return [sys.executable, "-m", modules[name]]
 
 
 @dataclass
@@ -113,7 +97,7 @@ class Launcher:
         if self.args.config:
             sets += ["--config", self.args.config]
         for name in self.services:
-            argv = console_script(f"foam-{name}") + sets
+            argv = console_script(name) + sets
             if self.autopilot and name == "sim":
                 argv += ["--autopilot", self.autopilot, "--mavlink",
                          f"udpout:127.0.0.1:{SIM_MAVLINK_PORT}"]

@@ -95,9 +95,9 @@ def _start_recorder(args: argparse.Namespace):
     import subprocess
     import time
 
-    from foam_cli.launcher import console_script
+    from foam_common.manifests import console_script
 
-    argv = console_script("foam-record") + (["--out", args.record] if args.record else []) + \
+    argv = console_script("record") + (["--out", args.record] if args.record else []) + \
         (["--view"] if args.view else [])
     for endpoint in args.connect or ():
         argv += ["--connect", endpoint]

@@ -201,6 +201,8 @@ class Bus:
         self.counters = counters or Counters()
         self._decls: list[Any] = []
         self.publishers: list[Publisher] = []
+        # the key expressions declared, for the status reply (checked against the manifests)
+        self.declared: dict[str, list[str]] = {"publishes": [], "subscribes": []}
         self._rlog = RateLimitedLog(logging.getLogger(f"foam.{service}"))
         self._closed = False
 
@@ -215,6 +217,7 @@ class Bus:
         cc = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
         pub = self.session.declare_publisher(key, congestion_control=cc, express=express)
         self._decls.append(pub)
+        self.declared["publishes"].append(key)
         self.publishers.append(Publisher(pub, self.counters))
         return self.publishers[-1]
 
@@ -240,6 +243,7 @@ class Bus:
                 logging.getLogger(f"foam.{self.service}").exception("handler for %s failed", key)
 
         self._decls.append(self.session.declare_subscriber(key, _in_order(callback)))
+        self.declared["subscribes"].append(key)
 
     def subscribe_raw(self, key_expr: str, on_sample: Callable[[str, bytes, int], None]) -> None:
         """Every sample on ``key_expr`` undecoded: (key, payload, arrival ns). For tools
@@ -248,6 +252,7 @@ class Bus:
             on_sample(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
 
         self._decls.append(self.session.declare_subscriber(key_expr, _in_order(callback)))
+        self.declared["subscribes"].append(key_expr)
 
     def latest(self, key: str, cls: type[T], wake: threading.Event | None = None) -> Latest[T]:
         slot: Latest[T] = Latest(wake)
@@ -263,7 +268,7 @@ class Bus:
             body = {"service": self.service, "vehicle_id": self.keys.vid,
                     "counters": self.counters.snapshot(),
                     "outputs_matched": all(p.has_subscribers for p in self.publishers),
-                    **status()}
+                    **{k: sorted(set(v)) for k, v in self.declared.items()}, **status()}
             query.reply(self.keys.status(self.service), json.dumps(body, default=str).encode())
 
         self._decls.append(self.session.declare_queryable(self.keys.status(self.service),

@@ -94,3 +94,4 @@ class SimKeys:
     episode_control = "foam/sim/episode/control"
     episode_result = "foam/sim/episode/result"
     episode_started = "foam/sim/episode/started"  # an EpisodeControl "reset": which world
+    world = "foam/sim/episode/world"  # its WorldGeometry, for viewers

@@ -306,8 +306,35 @@ class EpisodeResult(_Message):
     speed_ratio: float = spec(lo=0.0, hi=1e3, default=0.0)
 
 
+MAX_OBSTACLE_VALUES = 6 * 4096
+
+
+@dataclass(frozen=True, eq=False)
+class WorldGeometry(_Message):
+    """The sim's world as primitives, once per episode, for viewers and recorders (they
+    then need no simulator installed). Flat float32 arrays, row after row, ENU metres and
+    radians: ``cylinders`` x, y, radius, height; ``limbs`` x, y, z (where a limb leaves its
+    trunk), yaw, length, radius; ``boxes`` x, y, size x, size y, height, yaw, lidar-dark
+    (1: glass, the lidar sees through it)."""
+
+    stamp_ns: int = spec(lo=0)
+    seq: int = spec(lo=0)
+    world: str = spec(max_len=256)
+    world_seed: int = spec(lo=0, hi=2**31)
+    goal_enu_m: tuple[float, float, float] = spec(lo=-1e6, hi=1e6, min_len=3, max_len=3)
+    cylinders: np.ndarray = spec(dtype="float32", max_len=MAX_OBSTACLE_VALUES)
+    limbs: np.ndarray = spec(dtype="float32", max_len=MAX_OBSTACLE_VALUES)
+    boxes: np.ndarray = spec(dtype="float32", max_len=MAX_OBSTACLE_VALUES)
+
+    def rows(self, name: str) -> np.ndarray:
+        """``cylinders``, ``limbs`` or ``boxes`` as an (N, columns) array."""
+        width = {"cylinders": 4, "limbs": 6, "boxes": 7}[name]
+        return np.asarray(getattr(self, name), np.float64).reshape(-1, width)
+
+
 MESSAGE_TYPES: dict[str, type] = {
     cls.__name__: cls
     for cls in (Image, LidarScan, SectorOccupancy, VehicleState, VelocityCommand,
-                PlannerDecision, Goal, LinkStatus, SimClock, EpisodeControl, EpisodeResult)
+                PlannerDecision, Goal, LinkStatus, SimClock, EpisodeControl, EpisodeResult,
+                WorldGeometry)
 }

@@ -28,6 +28,7 @@ from foam_common.bus import (
     exit_on_config_error,
 )
 from foam_common.config import Flags, FoamConfig, flag_overrides, log_effective
+from foam_common.manifests import MANIFESTS
 from foam_common.runtime import Counters, Shutdown, Transitions, setup_logging
 
 WATCHDOG_PERIOD_S = 1.0
@@ -60,10 +61,15 @@ class SystemdNotifier:
 
 
 class Service:
-    """A long-running shell around one core."""
+    """A long-running shell around one core; ``name`` is its manifest's."""
 
     name = "service"
-    sections: Sequence[str] = ()
+    sections: Sequence[str] = ()  # from the manifest
+
+    def __init_subclass__(cls, **kw: Any) -> None:
+        super().__init_subclass__(**kw)
+        if cls.name in MANIFESTS:
+            cls.sections = MANIFESTS[cls.name].sections
 
     def __init__(self, cfg: FoamConfig, args: argparse.Namespace | None = None) -> None:
         self.cfg, self.args = cfg, args

@@ -105,8 +105,8 @@ def _run_over_zenoh(task: Task) -> tuple[dict, list[tuple[float, float]]]:
     import subprocess
     import tempfile
 
-    from foam_cli.launcher import console_script
     from foam_common.bus import open_session, router_config
+    from foam_common.manifests import console_script
 
     cfg = task.config()
     camera, lidar = sensors_used(cfg)
@@ -119,14 +119,14 @@ def _run_over_zenoh(task: Task) -> tuple[dict, list[tuple[float, float]]]:
     names = [n for n, on in (("record", bool(task.record)), ("camera", camera), ("lidar", lidar),
                               ("planner", True)) if on]
     record = ["--out", str(task.recording)]
-    procs = [subprocess.Popen([*console_script(f"foam-{n}"), *sets, "--log-level", "WARNING",
+    procs = [subprocess.Popen([*console_script(n), *sets, "--log-level", "WARNING",
                                *(record if n == "record" else [])],
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
              for n in names]
     try:
         with tempfile.TemporaryDirectory(prefix="foam-eval-") as tmp:
             out = Path(tmp) / "result.json"
-            sim = subprocess.run([*console_script("foam-sim"), *sets, "--exit-after",
+            sim = subprocess.run([*console_script("sim"), *sets, "--exit-after",
                                   "--result-json", str(out), "--log-level", "WARNING"],
                                  env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                  text=True, timeout=cfg.sim.t_max_s * 20 + 120)

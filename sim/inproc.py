@@ -48,6 +48,7 @@ class Pipeline:
         w = episode.world
         put(SimKeys.episode_started, EpisodeControl(0, 1, "reset", w.name, w.seed,
                                                     episode.speed_m_s, w.altitude_m))
+        put(SimKeys.world, w.geometry())
         goal = episode.goal()
         put(k.goal, goal)
         self.planner.set_goal(goal, None)

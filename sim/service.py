@@ -68,7 +68,6 @@ class SimService(Service):
     """The pybullet simulator: vehicle, camera, lidar, worlds, episodes."""
 
     name = "sim"
-    sections = ("sectors", "sim")
 
     def setup(self) -> None:
         k = self.keys
@@ -84,6 +83,7 @@ class SimService(Service):
         self.clock_out = self.bus.publisher(SimKeys.clock)
         self.result_out = self.bus.publisher(SimKeys.episode_result)
         self.started_out = self.bus.publisher(SimKeys.episode_started, lossless=True)
+        self.world_out = self.bus.publisher(SimKeys.world, lossless=True)
         self.bus.subscribe(k.camera_occupancy, m.SectorOccupancy,
                            lambda o, t: a.update(camera_ns=max(a.camera_ns, o.stamp_ns)))
         self.bus.subscribe(k.lidar_occupancy, m.SectorOccupancy,
@@ -147,6 +147,7 @@ class SimService(Service):
     def _send_goal(self, ep: Episode) -> None:
         """The episode's goal, after saying which episode it is (a recorder draws its world)."""
         self.started_out.put(self._started)
+        self.world_out.put(ep.world.geometry(now_ns(), self._started.seq))
         self.goal_out.put(ep.goal())
 
     def _wait_for_services(self) -> bool:

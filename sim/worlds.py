@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from foam_common.messages import WorldGeometry
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -124,6 +126,20 @@ class World:
     @property
     def course_length_m(self) -> float:
         return float(math.dist(self.start_xy_m, self.goal_xy_m))
+
+    def geometry(self, stamp_ns: int = 0, seq: int = 0) -> WorldGeometry:
+        """The obstacles as one message, for viewers that have no simulator."""
+        def flat(rows: list[list[float]]) -> np.ndarray:
+            return np.asarray(rows, np.float32).reshape(-1)
+
+        return WorldGeometry(
+            stamp_ns=stamp_ns, seq=seq, world=self.name, world_seed=self.seed,
+            goal_enu_m=(*self.goal_xy_m, self.altitude_m),
+            cylinders=flat([[c.x_m, c.y_m, c.radius_m, c.height_m] for c in self.cylinders]),
+            limbs=flat([[b.x_m, b.y_m, b.z_m, b.yaw_rad, b.length_m, b.radius_m]
+                        for b in self.limbs]),
+            boxes=flat([[b.x_m, b.y_m, b.size_x_m, b.size_y_m, b.height_m, b.yaw_rad,
+                         float(b.lidar_transparent)] for b in self.boxes]))
 
 
 def _box_distance(b: Box, x: float, y: float) -> float:

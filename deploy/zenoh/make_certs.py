@@ -29,7 +29,7 @@ import secrets
 import sys
 from pathlib import Path
 
-USERS = ("camera", "lidar", "planner", "mavlink", "sim", "ground", "operator")
+USERS = ("camera", "lidar", "planner", "mavlink", "sim", "record", "ground", "operator")
 CLIENT_HOSTS = ("vehicle", "ground")
 
 

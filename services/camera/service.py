@@ -26,7 +26,6 @@ class CameraService(Service):
     """Camera perception: Shi-Tomasi + pyramidal LK, eq. 1, per sector."""
 
     name = "camera"
-    sections = ("sectors", "camera")
 
     def setup(self) -> None:
         c = self.cfg.camera

@@ -19,7 +19,6 @@ class LidarService(Service):
     """Lidar perception: FOV crop, d_max, eq. 2, free corridors."""
 
     name = "lidar"
-    sections = ("sectors", "lidar")
 
     def setup(self) -> None:
         c = self.cfg.lidar

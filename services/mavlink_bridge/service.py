@@ -46,7 +46,6 @@ class BridgeService(Service):
     """The MAVLink bridge."""
 
     name = "mavlink"
-    sections = ("bridge",)
 
     @classmethod
     def preflight(cls, cfg: FoamConfig) -> None:

@@ -26,7 +26,6 @@ class PlannerService(Service):
     """Fusion (eq. 3) and local planning."""
 
     name = "planner"
-    sections = ("sectors", "planner")
 
     def setup(self) -> None:
         c = self.cfg

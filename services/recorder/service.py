@@ -30,7 +30,6 @@ class RecorderService(Service):
     """Recorder and live view."""
 
     name = "record"
-    sections = ("record",)
 
     @classmethod
     def preflight(cls, cfg) -> None:

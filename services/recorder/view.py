@@ -163,8 +163,8 @@ class FoxgloveView:
         elif isinstance(msg, m.EpisodeControl) and key == SimKeys.episode_started:
             self._log(t, fm.LogLevel.Info, "sim", f"episode {msg.command} {msg.world} seed "
                       f"{msg.world_seed}")
-            if msg.command == "reset":
-                self.show_world(msg.world, msg.world_seed, t)
+        elif isinstance(msg, m.WorldGeometry):
+            self.show_world(msg, t)
 
     # ------------------------------------------------------------ the views
 
@@ -245,37 +245,24 @@ class FoxgloveView:
             timestamp=stamp, frame_id="base_link", id="sectors", frame_locked=True,
             triangles=tris, arrows=[arrow])]), log_time=t)
 
-    def show_world(self, name: str, seed: int, t: int) -> None:
-        """The sim's obstacles (built from the world's name and seed, where the sim's
-        package is installed)."""
+    def show_world(self, w: m.WorldGeometry, t: int) -> None:
+        """The sim's obstacles, as it published them at the episode's start."""
         if self.world is None:
-            return
-        try:
-            from sim.worlds import build_world
-        except ImportError:  # the vehicle image: no sim
-            return
-        try:
-            w = build_world(name, seed)
-        except (ValueError, OSError) as exc:
-            log.warning("no world view for %s: %s", name, exc)
             return
         bark, brick, glass = (0.45, 0.3, 0.2, 1.0), (0.6, 0.35, 0.3, 1.0), (0.6, 0.8, 1.0, 0.35)
         cylinders = [fm.CylinderPrimitive(
-            pose=_pose((c.x_m, c.y_m, c.height_m / 2)), color=_color(bark),
-            size=fm.Vector3(x=2 * c.radius_m, y=2 * c.radius_m, z=c.height_m),
-            bottom_scale=1.0, top_scale=1.0) for c in w.cylinders]
-        for limb in w.limbs:  # a horizontal cylinder from the trunk along yaw
-            mid = (limb.x_m + 0.5 * limb.length_m * math.cos(limb.yaw_rad),
-                   limb.y_m + 0.5 * limb.length_m * math.sin(limb.yaw_rad), limb.z_m)
+            pose=_pose((x, y, h / 2)), color=_color(bark), size=fm.Vector3(x=2 * r, y=2 * r, z=h),
+            bottom_scale=1.0, top_scale=1.0) for x, y, r, h in w.rows("cylinders").tolist()]
+        for x, y, z, yaw, length, r in w.rows("limbs").tolist():  # from the trunk along yaw
+            mid = (x + 0.5 * length * math.cos(yaw), y + 0.5 * length * math.sin(yaw), z)
             cylinders.append(fm.CylinderPrimitive(
-                pose=_pose(mid, quaternion_xyzw(0.0, math.pi / 2, limb.yaw_rad)),
-                color=_color(bark), bottom_scale=1.0, top_scale=1.0,
-                size=fm.Vector3(x=2 * limb.radius_m, y=2 * limb.radius_m, z=limb.length_m)))
+                pose=_pose(mid, quaternion_xyzw(0.0, math.pi / 2, yaw)), color=_color(bark),
+                bottom_scale=1.0, top_scale=1.0, size=fm.Vector3(x=2 * r, y=2 * r, z=length)))
         cubes = [fm.CubePrimitive(
-            pose=_pose((b.x_m, b.y_m, b.height_m / 2), quaternion_xyzw(0, 0, b.yaw_rad)),
-            size=fm.Vector3(x=b.size_x_m, y=b.size_y_m, z=b.height_m),
-            color=_color(glass if b.lidar_transparent else brick)) for b in w.boxes]
-        goal = fm.SpherePrimitive(pose=_pose((*w.goal_xy_m, w.altitude_m)),
+            pose=_pose((x, y, h / 2), quaternion_xyzw(0, 0, yaw)),
+            size=fm.Vector3(x=sx, y=sy, z=h), color=_color(glass if dark else brick))
+            for x, y, sx, sy, h, yaw, dark in w.rows("boxes").tolist()]
+        goal = fm.SpherePrimitive(pose=_pose(tuple(w.goal_enu_m)),
                                   size=fm.Vector3(x=0.6, y=0.6, z=0.6),
                                   color=_color((0.1, 0.9, 0.2, 0.8)))
         self.world.log(fm.SceneUpdate(entities=[fm.SceneEntity(

@@ -25,7 +25,6 @@ class RosMirror(Service):
     """The ROS 2 mirror."""
 
     name = "ros"
-    sections = ("ros",)
 
     def setup(self) -> None:
         c = self.cfg.ros

@@ -6,20 +6,11 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
-BIN = Path(sys.executable).parent
-
-
-def service_cmd(name: str) -> list[str]:
-    exe = BIN / f"foam-{name}"
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", {
-        "camera": "services.camera.service", "lidar": "services.lidar.service",
-        "planner": "services.planner.service", "sim": "sim.service",
-        "mavlink": "services.mavlink_bridge.service"}[name]]
+from foam_common.manifests import console_script
 
 
 class Procs:
@@ -39,7 +30,7 @@ class Procs:
     def start(self, name: str, *extra: str) -> subprocess.Popen:
         sets = [a for o in self.overrides for a in ("--set", o)]
         log = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115
-        p = subprocess.Popen([*service_cmd(name), *sets, *extra], env=self.env(), stdout=log,
+        p = subprocess.Popen([*console_script(name), *sets, *extra], env=self.env(), stdout=log,
                              stderr=subprocess.STDOUT)
         self.procs[name] = p
         return p

@@ -54,6 +54,8 @@ def test_router_goto_echo_and_status(tmp_path):
             lidar = next(r for r in rows if r["service"] == "lidar")
             assert set(lidar["counters"]) >= {"received", "published", "dropped", "rejected"}
             assert lidar["config"]["lidar"]["d_max_m"] == 10.0
+            assert lidar["manifest"] == "ok"  # it declares the keys of its manifest
+            assert lidar["publishes"] == ["foam/uav1/perception/lidar/occupancy"]
     finally:
         router.send_signal(signal.SIGINT)
         router.wait(10)

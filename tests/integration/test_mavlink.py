@@ -181,12 +181,12 @@ def test_signing_the_bridge_signs_and_only_the_key_verifies(router_endpoint, tmp
 
 
 def test_a_bad_signing_key_file_stops_the_bridge_with_a_clear_error(tmp_path):
-    from tests.integration.procs import service_cmd
+    from foam_common.manifests import console_script
 
     (tmp_path / "short.key").write_text("abcd")
     for path, why in ((tmp_path / "short.key", "64 hex digits"),
                       (tmp_path / "missing.key", "No such file")):
-        out = subprocess.run([*service_cmd("mavlink"), "--set",
+        out = subprocess.run([*console_script("mavlink"), "--set",
                               f"bridge.signing_key_file={path}"], capture_output=True, text=True,
                              timeout=60)
         assert out.returncode != 0 and why in out.stderr, out.stderr[-2000:]

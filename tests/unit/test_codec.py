@@ -32,6 +32,8 @@ SAMPLES = [
     m.LinkStatus(14, 15, "streaming", "px4", "OFFBOARD", True, "ok"),
     m.SimClock(15, 16, 17, 2.5),
     m.EpisodeControl(18, 19, "reset", "forest", 3, 7.0, 2.0),
+    m.WorldGeometry(22, 23, "glass", 1, (40.0, 0.0, 2.0), np.array([1, 2, 0.3, 8], np.float32),
+                    np.zeros(0, np.float32), np.array([5, 1, 2, 0.1, 3, 0.5, 1], np.float32)),
     m.EpisodeResult(20, 21, "pole", 0, "collision", 5.2, 21.0, 1.05, 0.3, 1.1, -0.1,
                     (21.0, 1.0, 2.0), "cylinder 43", 1.2, 3.4),
 ]
