@@ -91,6 +91,7 @@ class SimKeys:
     """The simulator's own keys (clock, episodes)."""
 
     clock = "foam/sim/clock"
+    lockstep_tick = "foam/sim/lockstep/tick"  # before each state, in lockstep
     episode_control = "foam/sim/episode/control"
     episode_result = "foam/sim/episode/result"
     episode_started = "foam/sim/episode/started"  # an EpisodeControl "reset": which world

@@ -269,6 +269,27 @@ class SimClock(_Message):
 
 
 @dataclass(frozen=True, eq=False)
+class LockstepTick(_Message):
+    """The sim in lockstep, before each state: the newest occupancy stamps it holds
+    (-1: none). The planner decides on the state of ``stamp_ns`` once its own
+    occupancies are as new, waiting at most ``wait_s`` (sim/lockstep.py)."""
+
+    stamp_ns: int = spec(lo=0)
+    seq: int = spec(lo=0)
+    camera_stamp_ns: int = spec(lo=-1)
+    lidar_stamp_ns: int = spec(lo=-1)
+    wait_s: float = spec(lo=0.0, hi=3600.0)
+
+    def satisfied_by(self, camera: SectorOccupancy | None, lidar: SectorOccupancy | None
+                     ) -> bool:
+        """The planner holds occupancies at least as new as the sim's."""
+        def newer(occ: SectorOccupancy | None, want_ns: int) -> bool:
+            return want_ns < 0 or (occ is not None and occ.stamp_ns >= want_ns)
+
+        return newer(camera, self.camera_stamp_ns) and newer(lidar, self.lidar_stamp_ns)
+
+
+@dataclass(frozen=True, eq=False)
 class EpisodeControl(_Message):
     """Reset the sim to a world and seed, or stop the running episode."""
 
@@ -335,6 +356,6 @@ class WorldGeometry(_Message):
 MESSAGE_TYPES: dict[str, type] = {
     cls.__name__: cls
     for cls in (Image, LidarScan, SectorOccupancy, VehicleState, VelocityCommand,
-                PlannerDecision, Goal, LinkStatus, SimClock, EpisodeControl, EpisodeResult,
-                WorldGeometry)
+                PlannerDecision, Goal, LinkStatus, SimClock, LockstepTick, EpisodeControl,
+                EpisodeResult, WorldGeometry)
 }

@@ -1,19 +1,14 @@
 """foam-sim: the simulator as a service, on the very keys the real drivers use.
 
 It publishes the camera image, the lidar scan and the vehicle state, and flies the
-VelocityCommand it receives. In lockstep (the default) each control tick goes:
-
-1. publish the image and scan due at this tick (stamped with sim time);
-2. wait until each *live* perception service has answered with that stamp;
-3. publish the state; wait until the planner's decision for that stamp arrives;
-4. fly the command that came with it (or keep the last one), step the physics.
-
-Deterministic for a seed and as fast as the machine allows. Zenoh delivers the
-samples of one link in order, which is what makes step 3 see step 2's answers. A
-service that does not answer within ``sim.lockstep_timeout_s`` is logged and
-skipped; a service whose liveliness token is gone is not waited for at all, so a
-dead service cannot hang the sim. In real-time mode the sim paces itself to the
-wall clock and waits for nobody.
+VelocityCommand it receives. In lockstep (the default) each control tick follows
+sim/lockstep.py: sensors out, every live perception service's answer in, a LockstepTick
+and the state out, the planner's decision (and its command) for that tick in, then the
+physics. Deterministic for a seed and as fast as the machine allows: the same trajectory
+as the in-process pipeline, bit for bit. A service that does not answer within
+``sim.lockstep_timeout_s`` is logged and skipped; one whose liveliness token is gone is
+not waited for, so a dead service cannot hang the sim. In real-time mode the sim paces
+itself to the wall clock and waits for nobody.
 """
 
 from __future__ import annotations
@@ -31,37 +26,15 @@ from foam_common.bus import query_status
 from foam_common.keys import SimKeys
 from foam_common.runtime import NS_PER_S, now_ns
 from foam_common.service import Service, service_main
+from sim import lockstep as lockstep_protocol
 from sim.episode import Episode
 from sim.worlds import build_world
 
 IDLE_WAIT_S = 0.1
 GOAL_RETRIES = 100  # ticks of 50 ms for the planner to take the goal at the start
 SERVICE_WAIT_S = 20.0  # at most this long for the services to come up before an episode
-SETTLE_S = 1.0  # then this long for the routes between them to settle
 FIRST_ANSWER_S = 1.0  # tick 0: a sensor message unanswered this long is sent again
 LATE_FRAME_S = 0.05  # real time over MAVLink: this far behind the wall clock, skip a frame
-
-
-class Answers:
-    """The newest stamps the services answered with, and a condition to wait on."""
-
-    def __init__(self) -> None:
-        self.cond = threading.Condition()
-        self.camera_ns = -1
-        self.lidar_ns = -1
-        self.decision: m.PlannerDecision | None = None
-        self.command: m.VelocityCommand | None = None
-        self.alive: set[str] = set()
-
-    def wait(self, pred, timeout_s: float) -> bool:
-        with self.cond:
-            return self.cond.wait_for(pred, timeout_s)
-
-    def update(self, **kw) -> None:
-        with self.cond:
-            for k, v in kw.items():
-                setattr(self, k, v)
-            self.cond.notify_all()
 
 
 class SimService(Service):
@@ -71,7 +44,8 @@ class SimService(Service):
 
     def setup(self) -> None:
         k = self.keys
-        self.answers = a = Answers()
+        self.answers = a = lockstep_protocol.Answers()
+        self.cond = threading.Condition()  # guards the answers; notified on each
         # lockstep is a promise of determinism: a sample dropped under load (a state the
         # camera then misses for derotation) would change the flight. Real time keeps
         # "newest wins", as the drivers do.
@@ -84,11 +58,12 @@ class SimService(Service):
         self.result_out = self.bus.publisher(SimKeys.episode_result)
         self.started_out = self.bus.publisher(SimKeys.episode_started, lossless=True)
         self.world_out = self.bus.publisher(SimKeys.world, lossless=True)
+        self.tick_out = self.bus.publisher(SimKeys.lockstep_tick, lossless=lossless)
         self.bus.subscribe(k.camera_occupancy, m.SectorOccupancy,
-                           lambda o, t: a.update(camera_ns=max(a.camera_ns, o.stamp_ns)))
+                           lambda o, t: self._answer(camera_ns=max(a.camera_ns, o.stamp_ns)))
         self.bus.subscribe(k.lidar_occupancy, m.SectorOccupancy,
-                           lambda o, t: a.update(lidar_ns=max(a.lidar_ns, o.stamp_ns)))
-        self.bus.subscribe(k.decision, m.PlannerDecision, lambda d, t: a.update(decision=d))
+                           lambda o, t: self._answer(lidar_ns=max(a.lidar_ns, o.stamp_ns)))
+        self.bus.subscribe(k.decision, m.PlannerDecision, lambda d, t: self._answer(decision=d))
         self.autopilot = None
         self._autopilot_base_s = 0.0
         if self.cfg.sim.autopilot != "none":
@@ -100,19 +75,19 @@ class SimService(Service):
                                               start_landed=self.cfg.sim.start_landed)
             self.log.info("MAVLink autopilot (%s) on %s", self.cfg.sim.autopilot,
                           self.cfg.sim.mavlink)
-        self.bus.subscribe(k.command, m.VelocityCommand, lambda c, t: a.update(command=c))
+        self.bus.subscribe(k.command, m.VelocityCommand, lambda c, t: self._answer(command=c))
         self.controls: list[m.EpisodeControl] = []
         self.bus.subscribe(SimKeys.episode_control, m.EpisodeControl,
                            lambda c, t: self.controls.append(c))
 
         def on_health(sample: zenoh.Sample) -> None:
             name = str(sample.key_expr).rsplit("/", 1)[-1]
-            with a.cond:
+            with self.cond:
                 if sample.kind == zenoh.SampleKind.PUT:
                     a.alive.add(name)
                 else:
                     a.alive.discard(name)
-                a.cond.notify_all()
+                self.cond.notify_all()
 
         self._liveliness = self.bus.session.liveliness().declare_subscriber(
             k.health_all, on_health, history=True)
@@ -122,6 +97,16 @@ class SimService(Service):
         self.max_episodes = getattr(args, "episodes", 1) if args else 1
         self.exit_after = bool(getattr(args, "exit_after", False)) if args else False
         self.start_episode(self.cfg.sim.world, self.cfg.sim.world_seed, self.cfg.sim.speed_m_s)
+
+    def _answer(self, **kw) -> None:
+        with self.cond:
+            for k, v in kw.items():
+                setattr(self.answers, k, v)
+            self.cond.notify_all()
+
+    def _wait(self, pred, timeout_s: float) -> bool:
+        with self.cond:
+            return self.cond.wait_for(pred, timeout_s)
 
     # ------------------------------------------------------------ episodes
 
@@ -153,12 +138,14 @@ class SimService(Service):
     def _wait_for_services(self) -> bool:
         """Before the first tick: the planner must be up (perception is optional)."""
         a = self.answers
-        ok = a.wait(lambda: "planner" in a.alive, SERVICE_WAIT_S)
+        ok = self._wait(lambda: "planner" in a.alive, SERVICE_WAIT_S)
         if not ok:
             self.log.warning("no planner after %.0f s; flying without one", SERVICE_WAIT_S)
         if not self.episodes_done:  # a short grace for perception, at start only
-            a.wait(lambda: {"camera", "lidar"} <= a.alive, 2.0)
-        # a live token does not mean our puts reach the service yet: wait for the routes
+            self._wait(lambda: {"camera", "lidar"} <= a.alive, 2.0)
+        # A token seen means the router has the service's subscriptions (declared before
+        # it, on the same link). What remains: our publishers must know a subscriber (else
+        # a client drops its puts), and so must each service's.
         routes = {"camera": self.image_out, "lidar": self.scan_out, "planner": self.state_out}
         end = time.monotonic() + SERVICE_WAIT_S
         while time.monotonic() < end and not all(
@@ -170,10 +157,6 @@ class SimService(Service):
             if all(status.get(n, {}).get("outputs_matched") for n in routes if n in a.alive):
                 break
             time.sleep(0.05)
-        if not self.episodes_done:
-            # routes reported ready can still be settling between other sessions; a lost
-            # first answer would cost a lockstep timeout and the run's determinism
-            time.sleep(SETTLE_S)
         self.log.info("services alive: %s", ", ".join(sorted(a.alive)) or "none")
         return ok
 
@@ -213,24 +196,25 @@ class SimService(Service):
             self.scan_out.put(scan)
         t = ep.stamp_ns
         if lockstep:
-            need_cam = image is not None and "camera" in a.alive
-            need_lidar = scan is not None and "lidar" in a.alive
             def answered() -> bool:
-                return (not need_cam or a.camera_ns >= t or "camera" not in a.alive) and \
-                    (not need_lidar or a.lidar_ns >= t or "lidar" not in a.alive)
+                return lockstep_protocol.perception_answered(a, t, image is not None,
+                                                             scan is not None)
 
-            if ep.tick == 0 and not a.wait(answered, FIRST_ANSWER_S):
+            if ep.tick == 0 and not self._wait(answered, FIRST_ANSWER_S):
                 # the very first message can meet a route still forming: send it again
-                # (logged: a service that had got it processes that frame twice)
+                # (logged: a service that had got it sees a repeated frame)
                 self.log.warning("tick 0: no answer within %.1f s, sending again", FIRST_ANSWER_S)
                 self.counters.add("resent")
                 if image is not None and a.camera_ns < t:
                     self.image_out.put(image)
                 if scan is not None and a.lidar_ns < t:
                     self.scan_out.put(scan)
-            if not a.wait(answered, timeout):
+            if not self._wait(answered, timeout):
                 self.counters.add("perception_timeouts")
                 self.log.warning("tick %d: perception silent for %.1f s", ep.tick, timeout)
+            with self.cond:
+                tick_msg = lockstep_protocol.tick_message(a, t, ep.tick, timeout)
+            self.tick_out.put(tick_msg)
         state = ep.state()
         command = self._exchange_state(state, lockstep, timeout)
         latency_ms = (time.perf_counter() - t_wall) * 1e3
@@ -300,8 +284,8 @@ class SimService(Service):
             self.state_out.put(state)
             if not lockstep or "planner" not in a.alive:
                 break
-            answered = a.wait(lambda: a.decision is not None and a.decision.stamp_ns >= t,
-                              timeout if attempt == 0 else 0.05)
+            answered = self._wait(lambda: lockstep_protocol.decision_for(a, t) is not None,
+                                  timeout if attempt == 0 else 0.05)
             if not answered:
                 self.counters.add("planner_timeouts")
                 self.log.warning("tick %d: no decision within %.1f s", ep.tick, timeout)
@@ -310,15 +294,12 @@ class SimService(Service):
                 break
             self.goal_out.put(ep.goal(attempt + 1))  # the planner missed the goal: again
         if lockstep:
-            # the command and the decision travel on two keys, in no guaranteed order
-            d = a.decision
-            if d is None or d.stamp_ns != t or not d.commanded:
+            if not lockstep_protocol.command_expected(a, t):
                 return None
-            if not a.wait(lambda: a.command is not None and a.command.stamp_ns >= t, timeout):
+            if not self._wait(lambda: lockstep_protocol.command_for(a, t) is not None, timeout):
                 self.counters.add("commands_missed")
                 self.log.warning("tick %d: decision without its command", ep.tick)
-            cmd = a.command
-            return cmd if cmd is not None and cmd.stamp_ns == t else None
+            return lockstep_protocol.command_for(a, t)
         cmd = a.command
         if cmd is None:
             return None

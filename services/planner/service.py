@@ -15,6 +15,7 @@ import time
 
 from foam_common import messages as m
 from foam_common.bus import Latest
+from foam_common.keys import SimKeys
 from foam_common.runtime import NS_PER_S, Transitions
 from foam_common.service import Service, service_main
 from services.planner.core import PlannerCore
@@ -39,6 +40,9 @@ class PlannerService(Service):
         self.state: Latest[m.VehicleState] = self.bus.latest(self.keys.state, m.VehicleState,
                                                              self.wake)
         self.goals: Latest[m.Goal] = self.bus.latest(self.keys.goal, m.Goal)
+        # the sim in lockstep names the occupancies each state's decision must see
+        self.lockstep: Latest[m.LockstepTick] = self.bus.latest(SimKeys.lockstep_tick,
+                                                                m.LockstepTick)
         self.command_out = self.bus.publisher(self.keys.command)
         self.decision_out = self.bus.publisher(self.keys.decision)
         self.sensors = Transitions(self.log, "none")
@@ -59,6 +63,8 @@ class PlannerService(Service):
         state, sv = self.state.take()
         if state is None:
             return
+        if sv != self._state_version:
+            self._await_lockstep(state)
         (camera, cv), (lidar, lv) = self.camera.take(), self.lidar.take()
         fresh_occupancy = self.cfg.planner.decide_on == "any" and \
             (cv, lv) != self._occupancy_versions and self.core.goal is not None
@@ -83,6 +89,25 @@ class PlannerService(Service):
         if out.command is not None:
             self.command_out.put(out.command)
         self.decision_out.put(d)
+
+
+    def _await_lockstep(self, state: m.VehicleState) -> None:
+        """In lockstep, the occupancies the sim held before this state, whichever way they
+        came (the camera's and the sim's samples travel separately)."""
+        tick = self.lockstep.get()
+        if tick is None or tick.stamp_ns != state.stamp_ns:
+            return  # a vehicle, or the sim in real time
+        if tick.satisfied_by(self.camera.get(), self.lidar.get()):
+            return
+        self.counters.add("lockstep_waits")  # the state overtook an occupancy
+        end = time.monotonic() + tick.wait_s
+        while not tick.satisfied_by(self.camera.get(), self.lidar.get()):
+            if time.monotonic() > end or self.shutdown.requested:
+                self.counters.add("lockstep_timeouts")
+                self.log.warning("tick %d: occupancies older than the sim's after %.1f s",
+                                 tick.seq, tick.wait_s)
+                return
+            time.sleep(0.0005)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -49,14 +49,6 @@ def test_services_and_inproc_fly_the_same_trajectory(router_endpoint, tmp_path, 
     ep.close()
 
     assert record["result"]["outcome"] == result.outcome
-    # Identical to the last bit under load, in all but one of the runs seen: before the bus
-    # ran its callbacks in arrival order (foam_common.bus._in_order) a planner could take a
-    # tick's state before that tick's camera occupancy and the two parted after 8-67 ticks;
-    # since, one clean-clone run parted at tick 193 of 284 (by 1e-5 m, growing), cause not
-    # found (the planner's wall-clock watchdog is ruled out above). Until issue 16's
-    # handshake: the first 5 s bit for bit, the rest within a few centimetres.
-    first = 150  # ticks at 30 Hz
-    np.testing.assert_array_equal(services_traj[:first, 1:], inproc_traj[:first, 1:])
-    n = min(len(services_traj), len(inproc_traj))
-    assert abs(len(services_traj) - len(inproc_traj)) <= 5
-    np.testing.assert_allclose(services_traj[:n, 1:4], inproc_traj[:n, 1:4], atol=0.3)
+    # identical to the last bit, under load: the handshake of sim/lockstep.py leaves nothing
+    # to who gets the CPU first (before it, runs parted after 8-67 ticks, or at tick 193)
+    np.testing.assert_array_equal(services_traj[:, 1:], inproc_traj[:, 1:])

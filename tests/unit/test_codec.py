@@ -31,6 +31,7 @@ SAMPLES = [
     m.Goal(13, 14, (40.0, 0.0, 2.0), 4.5, 1.0, (0.0, 0.0, 2.0)),
     m.LinkStatus(14, 15, "streaming", "px4", "OFFBOARD", True, "ok"),
     m.SimClock(15, 16, 17, 2.5),
+    m.LockstepTick(24, 25, 20, -1, 5.0),
     m.EpisodeControl(18, 19, "reset", "forest", 3, 7.0, 2.0),
     m.WorldGeometry(22, 23, "glass", 1, (40.0, 0.0, 2.0), np.array([1, 2, 0.3, 8], np.float32),
                     np.zeros(0, np.float32), np.array([5, 1, 2, 0.1, 3, 0.5, 1], np.float32)),
