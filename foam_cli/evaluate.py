@@ -96,8 +96,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--address", help="a Ray cluster's address, e.g. ray://head:10001 or auto")
     p.add_argument("--camera", default=None, help="camera resolution, e.g. 320x240")
     p.add_argument("--fault", default="", metavar="KIND@Ts[,...]",
-                   help="sensor faults in every episode: lidar-loss, camera-loss or "
-                        "camera-freeze at a time, e.g. lidar-loss@3s")
+                   help="sensor faults in every episode: lidar-loss, camera-loss, "
+                        "camera-freeze, lidar-zeros or lidar-max at a time, e.g. "
+                        "lidar-loss@3s")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
     p.add_argument("--record", choices=["failures", "all"],
                    help="write an MCAP per failed (or every) episode to OUT/recordings/: open "

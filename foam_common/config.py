@@ -250,7 +250,8 @@ class SimConfig:
                          choices=("none", "px4", "ardupilot"))
     mavlink: str = opt("udpout:127.0.0.1:14550", "the sim autopilot's MAVLink endpoint")
     faults: str = opt("", "sensor faults in flight, comma-separated KIND@Ts with KIND one of "
-                      "lidar-loss, camera-loss, camera-freeze (e.g. lidar-loss@3s)")
+                      "lidar-loss, camera-loss, camera-freeze, lidar-zeros, lidar-max "
+                      "(e.g. lidar-loss@3s)")
     start_landed: bool = opt(False, "with an autopilot: start disarmed on the ground; the "
                              "episode succeeds once landed and disarmed at the goal")
 
@@ -496,7 +497,9 @@ def _build_section(name: str, cls: type, values: Mapping[str, Any]) -> Any:
     return cls(**kwargs)
 
 
-SENSOR_FAULTS = ("lidar-loss", "camera-loss", "camera-freeze")
+# sensor faults the sim injects (sim.faults): lost, frozen, or a lidar whose every beam
+# reads 0 (no measurement: a failed receiver) or range_max (saturated: "nothing there")
+SENSOR_FAULTS = ("lidar-loss", "camera-loss", "camera-freeze", "lidar-zeros", "lidar-max")
 
 
 def parse_faults(text: str, where: str = "sim.faults") -> list[tuple[str, float]]:

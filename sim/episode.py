@@ -139,6 +139,10 @@ class Episode:
         if self.lidar_on and self.time_ns >= self._next_lidar_ns and "lidar-loss" not in active:
             self._next_lidar_ns += int(NS_PER_S / self.cfg.lidar_hz)
             ranges = self.lidar.scan(self.quad)
+            if "lidar-zeros" in active:
+                ranges = np.zeros_like(ranges)
+            elif "lidar-max" in active:
+                ranges = np.full_like(ranges, self.lidar.range_m)
             scan = LidarScan(stamp_ns=self.stamp_ns, seq=self._seq,
                              angle_min_rad=self.lidar.angle_min,
                              angle_increment_rad=self.lidar.increment,

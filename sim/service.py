@@ -188,12 +188,8 @@ class SimService(Service):
             self.mode.set("flying")
         timeout = self.cfg.sim.lockstep_timeout_s
         a = self.answers
-        image, scan = ep.sensors()
+        image, scan = self._sensors(ep)
         t_wall = time.perf_counter()  # latency: from the sensor data out to the command in
-        if image is not None:
-            self.image_out.put(image)
-        if scan is not None:
-            self.scan_out.put(scan)
         t = ep.stamp_ns
         if lockstep:
             def answered() -> bool:
@@ -219,14 +215,26 @@ class SimService(Service):
         command = self._exchange_state(state, lockstep, timeout)
         latency_ms = (time.perf_counter() - t_wall) * 1e3
         ep.apply(command, latency_ms if command is not None else None)
-        self.clock_out.put(m.SimClock(ep.time_ns, ep.tick, ep.tick, _rtf(ep.time_ns,
-                                                                         self._wall0)))
+        self._clock(ep)
         if ep.advance():
             self._finish()
         elif not lockstep:  # real time: pace to the wall clock
             ahead = ep.time_ns / NS_PER_S - (time.monotonic() - self._wall0)
             if ahead > 0:
                 self.shutdown.wait(ahead)
+
+    def _sensors(self, ep: Episode) -> tuple[m.Image | None, m.LidarScan | None]:
+        """Render and cast what is due at this tick, and publish it."""
+        image, scan = ep.sensors()
+        if image is not None:
+            self.image_out.put(image)
+        if scan is not None:
+            self.scan_out.put(scan)
+        return image, scan
+
+    def _clock(self, ep: Episode) -> None:
+        self.clock_out.put(m.SimClock(ep.time_ns, ep.tick, ep.tick, _rtf(ep.time_ns,
+                                                                         self._wall0)))
 
     def _tick_autopilot(self, ep: Episode) -> None:
         """Real time, the loop closed over MAVLink: the bridge publishes the state."""
@@ -258,14 +266,9 @@ class SimService(Service):
             self._goal_resent_s = time.monotonic()
             self.counters.add("goal_resent")
             self._send_goal(ep)
-        image, scan = ep.sensors()
-        if image is not None:
-            self.image_out.put(image)
-        if scan is not None:
-            self.scan_out.put(scan)
+        self._sensors(ep)
         ep.quad.setpoint = ap.setpoint_for(ep.quad, ep.world.altitude_m)
-        self.clock_out.put(m.SimClock(ep.time_ns, ep.tick, ep.tick, _rtf(ep.time_ns,
-                                                                         self._wall0)))
+        self._clock(ep)
         if ep.advance():
             self._finish()
             return

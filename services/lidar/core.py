@@ -49,6 +49,9 @@ from foam_common.sectors import (
 )
 
 FREE_RANGE_M = 30.0  # beyond this a corridor counts as free (+inf): 3x d_max
+# a sector (or the whole scan) whose beams mostly measured nothing (0 or NaN: below
+# range_min, the driver's "no measurement") is blind, not free; a few dropped beams are not
+BLIND_SHARE = 0.5
 
 
 class LidarCore:
@@ -120,6 +123,12 @@ class LidarCore:
                                       cfg.corridor_half_width_m)
         # a beam that met the ground saw nothing beyond it: a tilted lidar (nose down while
         # accelerating) is blind ahead, and "no obstacle seen" must not read as "free"
+        with np.errstate(invalid="ignore"):
+            invalid = ~(np.isinf(r) | (r >= max(cfg.range_min_m, 1e-6)))  # NaN or below
+        blind_scan = bool(invalid.mean() > BLIND_SHARE) if invalid.size else True
+        blind = (np.bincount(sector[in_fov & invalid], minlength=m)[:m] > BLIND_SHARE * beams) \
+            | (beams == 0) | blind_scan
+        free = np.where(blind, 0.0, free)
         seen = ground & in_fov
         if seen.any():
             horizontal = r[seen] * math.cos(pitch_rad)
@@ -133,11 +142,13 @@ class LidarCore:
         if ground.any():
             np.minimum.at(polar_seen, self._polar_bin[ground],
                           (r[ground] * math.cos(pitch_rad)).astype(np.float32))
+        if blind_scan:  # a lidar that measures nothing sees nothing all round
+            polar_seen[:] = 0.0
         self._seq += 1
         return SectorOccupancy(
             stamp_ns=scan.stamp_ns, seq=self._seq, source="lidar", hfov_rad=self.hfov,
             occupancy=tuple(float(x) for x in occ),
-            unknown=tuple(bool(b == 0) for b in beams),
+            unknown=tuple(bool(b) for b in blind),
             feature_count=(0,) * m,
             nearest_range_m=tuple(float(x) for x in nearest),
             free_distance_m=tuple(float(x) for x in free),

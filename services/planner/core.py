@@ -537,6 +537,8 @@ class PlannerCore:
         if occ is None or weight <= 0 or occ.sectors != self.m or \
                 not math.isclose(occ.hfov_rad, self.hfov, rel_tol=1e-6):
             return None
+        if occ.source == "lidar" and all(occ.unknown):
+            return None  # a lidar that measured nothing is no lidar: the camera flies alone
         return None if is_stale(occ.stamp_ns, now_ns, timeout_s) else occ
 
     def _failsafe(self, now_ns: int, reason: str) -> PlanOutput:

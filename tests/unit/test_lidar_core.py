@@ -207,3 +207,25 @@ def test_ground_hits_limit_the_sight_but_are_no_obstacles():
     ahead = int(polar_bin(0.0, 360))
     assert not np.isfinite(occ.polar_range_m[ahead])
     assert occ.polar_seen_m[ahead] == pytest.approx(3.9 * math.cos(math.radians(30)), rel=1e-3)
+
+
+def test_a_lidar_that_measures_nothing_is_blind_not_free():
+    # GIVEN every beam reading 0 (below range_min: the driver's "no measurement")
+    occ = core().process(scan(np.zeros(N, np.float32)))
+    # THEN nothing is free: every sector unknown with no free distance, blind all round
+    assert all(occ.unknown) and all(d == 0.0 for d in occ.free_distance_m)
+    assert np.all(occ.polar_seen_m == 0.0)
+    # while open sky (no return: +inf) stays free
+    sky = core().process(scan(empty_ranges()))
+    assert not any(sky.unknown) and all(math.isinf(d) for d in sky.free_distance_m)
+
+
+def test_a_few_dropped_beams_blind_nothing_but_a_sector_mostly_dropped_is_unknown():
+    rng = np.random.default_rng(3)
+    r = empty_ranges()
+    r[rng.random(N) < 0.05] = 0.0  # 5 % dropout, as the sim's noisy lidar
+    assert not any(core().process(scan(r)).unknown)
+    r[beam(5.5):beam(14.5)] = 0.0  # sector 3 of 9, (5, 15] deg left, mostly dropped
+    occ = core().process(scan(r))
+    assert [i for i, u in enumerate(occ.unknown) if u] == [3]
+    assert occ.free_distance_m[3] == 0.0 and math.isinf(occ.free_distance_m[4])

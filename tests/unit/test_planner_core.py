@@ -240,6 +240,19 @@ def test_stale_lidar_flies_camera_only_with_a_lower_cap_still():
     assert out.command.speed_m_s <= 1.5
 
 
+@pytest.mark.parametrize("mode", ["sector", "foam"])
+def test_a_lidar_that_measures_nothing_counts_as_lost(mode):
+    # a lidar whose every sector is blind (every beam read 0) is no lidar: the camera flies
+    # alone, at its capped speed, instead of fusing "nothing seen" as free
+    cfg = load_config(overrides=[f"planner.mode={mode}"], env={})
+    pl = PlannerCore(cfg.planner, M, FOV)
+    pl.set_goal(Goal(T0, 1, (40.0, 0.0, 2.0), 4.5, 1.0, (0.0, 0.0, 2.0)), state())
+    blind = occ("lidar", [0] * 9, unknown=(True,) * M, free=(0.0,) * M)
+    out = pl.step(T0, state(), occ("camera", [0] * 9), blind)
+    assert out.decision.sensors == "camera-only"
+    assert out.command.speed_m_s <= cfg.planner.camera_only_speed_m_s + 1e-9
+
+
 def test_both_stale_means_one_stop_command_then_silence():
     pl = planner()
     old = T0 - 1_000_000_000
