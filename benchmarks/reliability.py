@@ -4,6 +4,7 @@
     python benchmarks/reliability.py flood [--seconds 60] [--rate 10000] [--json PATH]
     python benchmarks/reliability.py soak  [--minutes 10] [--json PATH]
     python benchmarks/reliability.py kill  [--json PATH]
+    python benchmarks/reliability.py faults [--json PATH]
 
 **fuzz**: the camera, lidar, planner and MAVLink bridge run as their own processes on an
 embedded router, the bridge linked over UDP to the sim's MAVLink autopilot (a thread here).
@@ -31,6 +32,15 @@ time one ends. Figures: episodes and their outcomes, each service's RSS after th
 minute and at the end, the oldest command seen on the bus per minute, the sim's command
 latency p99 in the first and the last episode, and the services' rejected / dropped /
 handler-error counters.
+
+**faults**: the same real-time flight (forest seed 1, PX4 and ArduPilot) with one fault
+each: the camera frozen, the lidar reading all 0 or all range_max from 3 s (sim.faults),
+the autopilot refusing OFFBOARD/GUIDED, the MAVLink link through a lossy relay on
+loopback (10 % and 30 % of the packets dropped each way, or 200 ms added each way), and
+the Zenoh router (``foam-router``, ``foam up --router``) killed with SIGKILL at 3 s and
+started again 1 s later. Figures: the outcome, the closest approach, what the vehicle did
+and how fast (to the reduced speed cap, to the link streaming again, the autopilot's own
+failsafes seen in the sim's log).
 """
 
 from __future__ import annotations
@@ -530,9 +540,203 @@ def kill_matrix() -> dict:
     return {"runs": rows, "collisions": sum(r.get("outcome") == "collision" for r in rows)}
 
 
+class LossyRelay:
+    """The MAVLink link through a relay on loopback: the sim sends to ``listen_port``, the
+    relay to the bridge on ``bridge_port`` and the bridge's answers back; each packet is
+    dropped with probability ``loss`` or delivered ``delay_s`` late, both ways."""
+
+    def __init__(self, listen_port: int, bridge_port: int, loss: float, delay_s: float,
+                 seed: int = 0) -> None:
+        import socket
+
+        self.sim_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sim_side.bind(("127.0.0.1", listen_port))
+        self.bridge_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.bridge_side.bind(("127.0.0.1", 0))
+        self.bridge_addr = ("127.0.0.1", bridge_port)
+        self.sim_addr: tuple[str, int] | None = None
+        self.loss, self.delay_s, self.rng = loss, delay_s, random.Random(seed)
+        self.counts = {"forwarded": 0, "dropped": 0}
+        self.queue: list[tuple[float, int, object, bytes, tuple]] = []
+        self.cond = threading.Condition()
+        self.stop = threading.Event()
+        self._n = 0
+        for target in (self._from_sim, self._from_bridge, self._deliver):
+            threading.Thread(target=target, daemon=True).start()
+
+    def _relay(self, sock, data: bytes, addr) -> None:
+        import heapq
+
+        with self.cond:
+            if self.rng.random() < self.loss:
+                self.counts["dropped"] += 1
+                return
+            self._n += 1
+            heapq.heappush(self.queue, (time.monotonic() + self.delay_s, self._n, sock, data,
+                                        addr))
+            self.cond.notify()
+
+    def _from_sim(self) -> None:
+        self.sim_side.settimeout(0.2)
+        while not self.stop.is_set():
+            try:
+                data, addr = self.sim_side.recvfrom(65536)
+            except OSError:
+                continue
+            self.sim_addr = addr
+            self._relay(self.bridge_side, data, self.bridge_addr)
+
+    def _from_bridge(self) -> None:
+        self.bridge_side.settimeout(0.2)
+        while not self.stop.is_set():
+            try:
+                data, _ = self.bridge_side.recvfrom(65536)
+            except OSError:
+                continue
+            if self.sim_addr is not None:
+                self._relay(self.sim_side, data, self.sim_addr)
+
+    def _deliver(self) -> None:
+        import heapq
+
+        while not self.stop.is_set():
+            with self.cond:
+                while not self.queue or self.queue[0][0] > time.monotonic():
+                    wait = self.queue[0][0] - time.monotonic() if self.queue else 0.2
+                    self.cond.wait(max(wait, 0.0005))
+                    if self.stop.is_set():
+                        return
+                _, _, sock, data, addr = heapq.heappop(self.queue)
+                self.counts["forwarded"] += 1
+            sock.sendto(data, addr)  # type: ignore[attr-defined]
+
+    def close(self) -> None:
+        self.stop.set()
+        with self.cond:
+            self.cond.notify_all()
+        self.sim_side.close()
+        self.bridge_side.close()
+
+
+FAULT_AT_S = 3.0
+FAULTS = ("camera-freeze", "lidar-zeros", "lidar-max", "mode-refused", "mavlink-loss-10",
+          "mavlink-loss-30", "mavlink-delay-200", "router-kill")
+
+
+def fault_one(autopilot: str, fault: str, seed: int = 1) -> dict:
+    """One real-time flight with the bridge and the sim autopilot and one fault."""
+    import json
+
+    from foam_cli.launcher import SIM_MAVLINK_PORT
+    from foam_common.keys import SimKeys
+
+    port = 18100 + FAULTS.index(fault) * 2 + (autopilot == "ardupilot")
+    endpoint = f"tcp/127.0.0.1:{port}"
+    run_dir = Path(tempfile.mkdtemp(prefix=f"foam-fault-{fault}-"))
+    sets = ["sim.t_max_s=45"]
+    extra: list[str] = ["--listen", endpoint]
+    relay = router = None
+    if fault in ("camera-freeze", "lidar-zeros", "lidar-max"):
+        sets.append(f"sim.faults={fault}@{FAULT_AT_S:g}s")
+    elif fault == "mode-refused":
+        sets = ["sim.t_max_s=15", "sim.faults=mode-refused@0s"]
+    elif fault.startswith("mavlink-"):
+        loss = float(fault.rsplit("-", 1)[1]) / 100 if "loss" in fault else 0.0
+        delay = float(fault.rsplit("-", 1)[1]) / 1000 if "delay" in fault else 0.0
+        relay_port = 18300 + FAULTS.index(fault) * 2 + (autopilot == "ardupilot")
+        relay = LossyRelay(relay_port, SIM_MAVLINK_PORT, loss, delay, seed)
+        extra += ["--mavlink-via", f"127.0.0.1:{relay_port}"]
+    elif fault == "router-kill":
+        def start_router() -> subprocess.Popen:
+            return subprocess.Popen([str(BIN / "foam-router"), "--listen", endpoint],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+        router = start_router()
+        time.sleep(1.0)
+        extra = ["--router", endpoint]
+    up = subprocess.Popen([str(BIN / "foam"), "up", "--autopilot", autopilot, "--world",
+                           "forest", "--seed", str(seed), "--exit-after", "--run-dir",
+                           str(run_dir), *extra, *(a for s_ in sets for a in ("--set", s_)),
+                           "--log-level", "WARNING"],
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(3.0)
+    cfg = load_config(overrides=[f"zenoh.connect={endpoint}"], env={})
+    bus = Bus.open(cfg, "faults")
+    sim_t = {"s": 0.0}
+    events: list[tuple[float, str, object]] = []
+    bus.subscribe(SimKeys.clock, m.SimClock, lambda c, _t: sim_t.update(s=c.stamp_ns / 1e9))
+    bus.subscribe(bus.keys.decision, m.PlannerDecision,
+                  lambda d, _t: events.append((time.monotonic(), "decision", d)))
+    bus.subscribe(bus.keys.link, m.LinkStatus,
+                  lambda s_, _t: events.append((time.monotonic(), "link", s_)))
+    out: dict = {"autopilot": autopilot, "fault": fault}
+    fault_wall = None
+    try:
+        deadline = time.monotonic() + 60
+        while sim_t["s"] < FAULT_AT_S and time.monotonic() < deadline and up.poll() is None:
+            time.sleep(0.02)
+        fault_wall = time.monotonic()
+        if router is not None:
+            router.kill()
+            router.wait()
+            time.sleep(1.0)
+            restarted_wall = time.monotonic()
+            router = start_router()
+        up.wait(120)
+    except subprocess.TimeoutExpired:
+        up.kill()
+    finally:
+        bus.close()
+        if relay is not None:
+            out["relay"] = dict(relay.counts)
+            relay.close()
+        if router is not None:
+            router.kill()
+    result_path = run_dir / "result.json"
+    sim_log = (run_dir / "sim.log").read_text(errors="replace") if \
+        (run_dir / "sim.log").exists() else ""
+    out["autopilot_failsafes"] = sum(sim_log.count(s_) for s_ in (
+        "offboard lost", "guided velocity timeout"))
+    out["mode_refusals"] = sim_log.count("refused")
+    if not result_path.exists():
+        out["outcome"] = "no result"
+        return out
+    record = json.loads(result_path.read_text())
+    r = record["result"]
+    out["outcome"], out["min_clearance_m"] = r["outcome"], round(r["min_clearance_m"], 2)
+    out["time_s"] = round(r["time_s"], 1)
+    traj = np.array(record["trajectory"])  # t, x, y, z, speed, yaw
+    out["max_speed_m_s"] = round(float(traj[:, 4].max()), 2)
+    if fault_wall is None:
+        return out
+
+    def first_after(pred, since: float) -> float | None:
+        for wall, kind, v in events:
+            if wall >= since and pred(kind, v):
+                return round(wall - since, 2)
+        return None
+
+    if fault in ("camera-freeze", "lidar-zeros", "lidar-max"):
+        cap = cfg.planner.lidar_only_speed_m_s if fault == "camera-freeze" else \
+            cfg.planner.camera_only_speed_m_s
+        out["to_reduced_cap_s"] = first_after(
+            lambda k, v: k == "decision" and v.speed_cap_m_s <= cap + 1e-6, fault_wall)
+    if fault == "router-kill":
+        out["link_lost_s"] = first_after(lambda k, v: k == "link" and v.link == "lost",
+                                         fault_wall)
+        out["streaming_after_restart_s"] = first_after(
+            lambda k, v: k == "link" and v.link == "streaming", restarted_wall)
+    return out
+
+
+def fault_matrix() -> dict:
+    rows = [fault_one(ap, f) for ap in ("px4", "ardupilot") for f in FAULTS]
+    return {"runs": rows, "collisions": sum(r.get("outcome") == "collision" for r in rows)}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("what", choices=["fuzz", "flood", "soak", "kill"])
+    p.add_argument("what", choices=["fuzz", "flood", "soak", "kill", "faults"])
     p.add_argument("--minutes", type=float, default=10.0)
     p.add_argument("--per-key", type=int, default=100_000)
     p.add_argument("--seconds", type=float, default=60.0)
@@ -540,7 +744,7 @@ def main() -> None:
     p.add_argument("--json")
     args = p.parse_args()
     run = {"fuzz": lambda: fuzz(args.per_key), "flood": lambda: flood(args.seconds, args.rate),
-           "soak": lambda: soak(args.minutes), "kill": kill_matrix}
+           "soak": lambda: soak(args.minutes), "kill": kill_matrix, "faults": fault_matrix}
     out = run[args.what]()
     report(out, args.json)
 

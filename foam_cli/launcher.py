@@ -24,11 +24,11 @@ from foam_common import messages as m
 from foam_common.bus import DEFAULT_ENDPOINT, Bus, open_session, router_config
 from foam_common.config import ConfigError, flag_overrides, load_config, planner_preset
 from foam_common.keys import Keys, SimKeys
-from foam_common.manifests import console_script
+from foam_common.manifests import MANIFESTS, console_script
 from foam_common.runtime import Shutdown
 
 log = logging.getLogger("foam.up")
-SERVICES = ("camera", "lidar", "planner", "sim", "mavlink", "record")
+SERVICES = tuple(MANIFESTS)
 DEFAULT_SERVICES = ("camera", "lidar", "planner", "sim")
 SIM_MAVLINK_PORT = 14550
 STOP_GRACE_S = 5.0
@@ -66,7 +66,7 @@ class Launcher:
         self.args = args
         self.shutdown = Shutdown()
         self.children: list[Child] = []
-        self.endpoint = args.listen or DEFAULT_ENDPOINT
+        self.endpoint = getattr(args, "router", None) or args.listen or DEFAULT_ENDPOINT
         self.run_dir = Path(args.run_dir) if args.run_dir else None
         self.overrides = [*planner_preset(args.planner), *(args.set or []),
                           *flag_overrides(args, LAUNCH_FLAGS)]
@@ -99,8 +99,8 @@ class Launcher:
         for name in self.services:
             argv = console_script(name) + sets
             if self.autopilot and name == "sim":
-                argv += ["--autopilot", self.autopilot, "--mavlink",
-                         f"udpout:127.0.0.1:{SIM_MAVLINK_PORT}"]
+                via = getattr(self.args, "mavlink_via", None) or f"127.0.0.1:{SIM_MAVLINK_PORT}"
+                argv += ["--autopilot", self.autopilot, "--mavlink", f"udpout:{via}"]
             if self.autopilot and name == "mavlink":
                 argv += ["--connection", f"udpin:127.0.0.1:{SIM_MAVLINK_PORT}"]
             if name == "record":
@@ -207,6 +207,12 @@ def add_up_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
                    help="the sim plays this autopilot over MAVLink, foam-mavlink in the loop "
                         "(real time)")
     p.add_argument("--listen", help=f"the embedded router's endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--router", metavar="ENDPOINT",
+                   help="use the router running there (foam-router) instead of embedding one")
+    p.add_argument("--mavlink-via", metavar="HOST:PORT",
+                   help="with --autopilot: the sim's autopilot sends there instead of to the "
+                        f"bridge's port {SIM_MAVLINK_PORT} (a relay: a radio link's loss and "
+                        "delay)")
     p.add_argument("--restart", action="store_true", help="restart a service that dies")
     p.add_argument("--realtime", action="store_true", help="the sim paces to the wall clock")
     p.add_argument("--config", help="TOML configuration for every service")
@@ -232,6 +238,12 @@ def _start(args: argparse.Namespace) -> tuple[Launcher, object]:
         raise SystemExit(f"configuration error: {exc}") from None
     if launcher.run_dir:
         launcher.run_dir.mkdir(parents=True, exist_ok=True)
+    if getattr(args, "router", None):
+        from foam_common.config import ZenohConfig
+
+        session = open_session(ZenohConfig(mode="client", connect=(launcher.endpoint,)))
+        log.info("using the Zenoh router at %s", launcher.endpoint)
+        return launcher, session
     router = open_session(router_config([launcher.endpoint]))
     log.info("embedded Zenoh router listening on %s", launcher.endpoint)
     return launcher, router

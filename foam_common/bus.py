@@ -137,12 +137,17 @@ def exit_on_config_error(fn: Callable[[], T]) -> T:
 
 
 class Latest(Generic[T]):
-    """The newest decoded value on a key, with when it arrived. Thread-safe, non-blocking."""
+    """The newest decoded value on a key, with when it arrived. Thread-safe, non-blocking.
+
+    ``arrived_ns`` is the wall clock (to compare with stamps from other processes);
+    :attr:`age_s` is measured on the monotonic clock, so a step of the wall clock (NTP, a
+    GPS time fix) can neither make a stale value look fresh nor a fresh one stale."""
 
     def __init__(self, wake: threading.Event | None = None) -> None:
         self._lock = threading.Lock()
         self._value: T | None = None
         self._arrived_ns = 0
+        self._arrived_mono_ns = 0
         self._version = 0
         self._taken = 0
         self.new = threading.Event()
@@ -151,6 +156,7 @@ class Latest(Generic[T]):
     def put(self, value: T, arrived_ns: int) -> None:
         with self._lock:
             self._value, self._arrived_ns = value, arrived_ns
+            self._arrived_mono_ns = time.monotonic_ns()
             self._version += 1
         self.new.set()
         if self._wake is not None:
@@ -182,6 +188,14 @@ class Latest(Generic[T]):
     def arrived_ns(self) -> int:
         with self._lock:
             return self._arrived_ns
+
+    @property
+    def age_s(self) -> float:
+        """Seconds since the newest value arrived (monotonic); inf before the first."""
+        with self._lock:
+            if not self._version:
+                return float("inf")
+            return (time.monotonic_ns() - self._arrived_mono_ns) / 1e9
 
 
 def _in_order(callback: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback:

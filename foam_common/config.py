@@ -249,9 +249,9 @@ class SimConfig:
                          "a MAVLink autopilot for foam-mavlink",
                          choices=("none", "px4", "ardupilot"))
     mavlink: str = opt("udpout:127.0.0.1:14550", "the sim autopilot's MAVLink endpoint")
-    faults: str = opt("", "sensor faults in flight, comma-separated KIND@Ts with KIND one of "
-                      "lidar-loss, camera-loss, camera-freeze, lidar-zeros, lidar-max "
-                      "(e.g. lidar-loss@3s)")
+    faults: str = opt("", "faults in flight, comma-separated KIND@Ts with KIND one of "
+                      "lidar-loss, camera-loss, camera-freeze, lidar-zeros, lidar-max, "
+                      "mode-refused (with sim.autopilot) (e.g. lidar-loss@3s)")
     start_landed: bool = opt(False, "with an autopilot: start disarmed on the ground; the "
                              "episode succeeds once landed and disarmed at the goal")
 
@@ -497,9 +497,10 @@ def _build_section(name: str, cls: type, values: Mapping[str, Any]) -> Any:
     return cls(**kwargs)
 
 
-# sensor faults the sim injects (sim.faults): lost, frozen, or a lidar whose every beam
+# faults the sim injects (sim.faults): a sensor lost, frozen, or a lidar whose every beam
 # reads 0 (no measurement: a failed receiver) or range_max (saturated: "nothing there")
-SENSOR_FAULTS = ("lidar-loss", "camera-loss", "camera-freeze", "lidar-zeros", "lidar-max")
+SIM_FAULTS = ("lidar-loss", "camera-loss", "camera-freeze", "lidar-zeros", "lidar-max",
+              "mode-refused")  # the last: the MAVLink autopilot refuses OFFBOARD/GUIDED
 
 
 def parse_faults(text: str, where: str = "sim.faults") -> list[tuple[str, float]]:
@@ -511,9 +512,9 @@ def parse_faults(text: str, where: str = "sim.faults") -> list[tuple[str, float]
             t_s = float(at.removesuffix("s"))
         except ValueError:
             t_s = math.nan
-        if kind not in SENSOR_FAULTS or not math.isfinite(t_s) or t_s < 0:
+        if kind not in SIM_FAULTS or not math.isfinite(t_s) or t_s < 0:
             raise ConfigError(f"{where} = {text!r}: {item!r} is not KIND@Ts with KIND one of "
-                              f"{', '.join(SENSOR_FAULTS)} and T >= 0 seconds")
+                              f"{', '.join(SIM_FAULTS)} and T >= 0 seconds")
         faults.append((kind, t_s))
     return faults
 

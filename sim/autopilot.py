@@ -73,6 +73,8 @@ class AutopilotModel:
         self.setpoints_seen = 0
         self.events: list[str] = []
         self.takeoff_alt_m: float | None = None
+        # an RC switch, a pre-arm check or a mode not allowed: the flight mode is refused
+        self.refuse_flight_mode = False
 
     # heartbeat fields
     def custom_mode(self) -> int:
@@ -133,6 +135,9 @@ class AutopilotModel:
             name = next((k for k, v in mc.PX4_MAIN.items() if v == main), None)
             if name is None:
                 return MAV_RESULT_DENIED
+            if name == "OFFBOARD" and self.refuse_flight_mode:
+                self.events.append("OFFBOARD refused")
+                return MAV_RESULT_DENIED
             if name == "OFFBOARD" and not self._streaming(now_s):
                 self.events.append("OFFBOARD refused: no setpoint stream")
                 return MAV_RESULT_DENIED
@@ -145,6 +150,9 @@ class AutopilotModel:
             return MAV_RESULT_ACCEPTED
         name = next((k for k, v in mc.ARDUCOPTER.items() if v == main), None)
         if name is None:
+            return MAV_RESULT_DENIED
+        if name == "GUIDED" and self.refuse_flight_mode:
+            self.events.append("GUIDED refused")
             return MAV_RESULT_DENIED
         self.mode = name
         return MAV_RESULT_ACCEPTED

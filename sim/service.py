@@ -245,6 +245,8 @@ class SimService(Service):
             self._wall0 = time.monotonic()
             ep.stamp_offset_ns = time.time_ns() - ep.time_ns  # stamps on the wall clock
             self.mode.set("flying", "over MAVLink")
+        ap.model.refuse_flight_mode = any(kind == "mode-refused" and ep.time_ns >= t_s * NS_PER_S
+                                          for kind, t_s in ep.faults)
         ap.step(self._autopilot_base_s + ep.time_ns / NS_PER_S, ep.quad)
         # render and cast only for someone: the sim must keep up with the wall clock here.
         # Its sensor stamps are sim time on the wall clock and the bridge stamps the state

@@ -16,7 +16,7 @@ from foam_common import messages as m
 from foam_common.bus import Latest
 from foam_common.config import FoamConfig
 from foam_common.mavlink_wire import mavutil
-from foam_common.runtime import NS_PER_S, now_ns
+from foam_common.runtime import now_ns
 from foam_common.service import Service, service_main
 from services.mavlink_bridge import core
 from services.mavlink_bridge.link import (
@@ -138,7 +138,7 @@ class BridgeService(Service):
         now = time.monotonic()
         cmd, version = self.command.take()
         fresh, self._command_version = version != self._command_version, version
-        age = (time.time_ns() - self.command.arrived_ns) / NS_PER_S if cmd else 0.0
+        age = self.command.age_s if cmd else 0.0
         self._do(self.core.tick(now, cmd, age, fresh, self.decision.get(), self.scan.get()))
         if self.core.target is None:
             self.shutdown.wait(0.02)

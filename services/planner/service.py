@@ -76,7 +76,7 @@ class PlannerService(Service):
         elif fresh_occupancy:
             now = newest  # the newer clock of the state and the occupancy
         elif self.core.goal is not None:
-            waited_ns = time.time_ns() - self.state.arrived_ns
+            waited_ns = int(self.state.age_s * NS_PER_S)
             if waited_ns < self.cfg.planner.state_timeout_s * NS_PER_S:
                 return
             now = state.stamp_ns + waited_ns  # the state is stale by now: failsafe

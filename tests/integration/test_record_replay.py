@@ -90,7 +90,12 @@ def test_a_recording_holds_every_envelope_and_the_foxglove_views(lockstep_record
 
 def test_a_lockstep_replay_into_a_fresh_planner_reproduces_its_commands(lockstep_recording,
                                                                         tmp_path):
-    want = recorded(lockstep_recording, "foam/uav1/planner/command")
+    # the commands decided on recorded states; one the planner's watchdog sent after the
+    # last state (when the shutdown took longer than planner.state_timeout_s, under load)
+    # is stamped by the wall clock and cannot be reproduced
+    last_state_ns = recorded(lockstep_recording, "foam/uav1/state")[-1].stamp_ns
+    want = [c for c in recorded(lockstep_recording, "foam/uav1/planner/command")
+            if c.stamp_ns <= last_state_ns]
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     got: list[m.VelocityCommand] = []
     up = subprocess.Popen([FOAM, "up", "--services", "planner", "--listen", endpoint,

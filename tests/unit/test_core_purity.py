@@ -1,4 +1,5 @@
-"""The cores are pure: no middleware, no simulator, no MAVLink."""
+"""The cores are pure: no middleware, no simulator, no MAVLink (the layers between the
+packages: test_layering.py)."""
 
 from __future__ import annotations
 
@@ -8,10 +9,11 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-FORBIDDEN = {"zenoh", "msgpack", "pymavlink", "pybullet", "foxglove"}
+FORBIDDEN = {"zenoh", "msgpack", "pymavlink", "pybullet", "foxglove", "mcap", "serial", "ray"}
 CORES = sorted(REPO.glob("services/*/core.py"))
 # the planner's and the camera's cores are split in pure modules beside them
-PURE = sorted({*CORES, *REPO.glob("services/planner/*.py"), REPO / "services/camera/depth.py"}
+PURE = sorted({*CORES, *REPO.glob("services/planner/*.py"), REPO / "services/camera/depth.py",
+               REPO / "services/mavlink_bridge/link.py", REPO / "sim/lockstep.py"}
               - {REPO / "services/planner/service.py", REPO / "services/planner/__init__.py"})
 
 
@@ -24,7 +26,9 @@ def imported_modules(path: Path, depth: int = 1) -> set[str]:
             names |= {".".join(a.name.split(".")[:depth]) for a in node.names}
         elif isinstance(node, ast.ImportFrom):
             assert node.level == 0, f"{path}: a relative import"
-            names.add(".".join(node.module.split(".")[:depth]))
+            # "from pkg import module" names the module: pkg.module
+            names |= {".".join(f"{node.module}.{a.name}".split(".")[:depth])
+                      for a in node.names}
     return names
 
 
@@ -45,6 +49,5 @@ def test_core_imports_only_foam_common_and_its_own_pure_modules(path):
     assert not own, f"{path} imports {own}"
 
 
-def test_foam_common_imports_nothing_above_it():
-    for path in (REPO / "foam_common").glob("*.py"):
-        assert not imported_modules(path) & {"services", "sim", "foam_cli"}, path
+def test_the_list_holds_the_mavlink_link_and_the_lockstep_rules():
+    assert {p.name for p in PURE} >= {"link.py", "lockstep.py", "fast.py", "depth.py"}

@@ -49,19 +49,6 @@ def test_the_check_sees_imports_inside_functions(tmp_path):
     assert imports(f) == [(2, "sim.worlds")]
 
 
-PURE = sorted([*(REPO / "services").glob("*/core.py"), REPO / "services/mavlink_bridge/link.py",
-               REPO / "services/planner/fast.py", REPO / "services/planner/baselines.py",
-               REPO / "services/camera/depth.py", REPO / "sim/lockstep.py"])
-IO = {"zenoh", "msgpack", "pymavlink", "pybullet", "foxglove", "mcap", "serial", "ray"}
-
-
-@pytest.mark.parametrize("path", PURE, ids=lambda p: str(p.relative_to(REPO)))
-def test_a_core_imports_no_io_library_and_no_shell(path):
-    for line, module in imports(path):
-        assert module.split(".")[0] not in IO, f"{path.relative_to(REPO)}:{line} {module}"
-        assert not module.endswith(".service"), f"{path.relative_to(REPO)}:{line} {module}"
-
-
 @pytest.mark.parametrize("path", sorted((REPO / "sim").rglob("*.py")),
                          ids=lambda p: str(p.relative_to(REPO)))
 def test_the_sim_uses_the_services_cores_never_their_shells(path):

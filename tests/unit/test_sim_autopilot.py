@@ -98,3 +98,14 @@ def test_ardupilot_takes_off_before_velocity_setpoints_count_then_lands_and_disa
     landed = _Quad(0.31)
     ap.setpoint_for(landed, 2.0)
     assert ap.armed is False and landed.motors_on is False and "landed: disarmed" in ap.events
+
+
+def test_an_autopilot_refusing_the_flight_mode_denies_it_and_holds():
+    for kind, mode, held in (("px4", OFFBOARD, "POSCTL"), ("ardupilot", GUIDED, "LOITER")):
+        ap = AutopilotModel(kind)
+        ap.refuse_flight_mode = True
+        stream(ap, 0.0, 1.5)
+        assert ap.on_command(1.5, M.MAV_CMD_DO_SET_MODE, mode) == MAV_RESULT_DENIED
+        assert ap.mode == held and any("refused" in e for e in ap.events)
+        ap.refuse_flight_mode = False  # the pilot flips the switch back
+        assert ap.on_command(1.6, M.MAV_CMD_DO_SET_MODE, mode) == MAV_RESULT_ACCEPTED
