@@ -675,7 +675,7 @@ def fault_one(autopilot: str, fault: str, seed: int = 1) -> dict:
         deadline = time.monotonic() + 60
         while sim_t["s"] < FAULT_AT_S and time.monotonic() < deadline and up.poll() is None:
             time.sleep(0.02)
-        fault_wall = time.monotonic()
+        fault_wall, out["fault_sim_s"] = time.monotonic(), round(sim_t["s"], 2)
         if router is not None:
             router.kill()
             router.wait()
@@ -721,11 +721,13 @@ def fault_one(autopilot: str, fault: str, seed: int = 1) -> dict:
             cfg.planner.camera_only_speed_m_s
         out["to_reduced_cap_s"] = first_after(
             lambda k, v: k == "decision" and v.speed_cap_m_s <= cap + 1e-6, fault_wall)
-    if fault == "router-kill":
-        out["link_lost_s"] = first_after(lambda k, v: k == "link" and v.link == "lost",
-                                         fault_wall)
+    if fault == "router-kill":  # the observer here is cut off too: the rest from the track
         out["streaming_after_restart_s"] = first_after(
             lambda k, v: k == "link" and v.link == "streaming", restarted_wall)
+    after = traj[traj[:, 0] >= out["fault_sim_s"]]
+    slow = after[after[:, 4] < 0.5]
+    out["vehicle_below_0.5_m_s_after_s"] = round(float(slow[0, 0] - out["fault_sim_s"]), 2) \
+        if len(slow) else None
     return out
 
 

@@ -285,6 +285,9 @@ class BridgeConfig:
     takeoff_m: float = opt(2.0, "takeoff altitude", lo=0.5, hi=100.0)
     land_on_arrival: bool = opt(False, "land when the planner reports arrival")
     obstacle_distance: bool = opt(True, "forward the lidar as OBSTACLE_DISTANCE at 10 Hz")
+    latency_budget_m: float = opt(
+        0.5, "envelope: the speed is clamped so that one round trip of the link (TIMESYNC, "
+        "the worst of the last few) covers at most this; 0 = off", lo=0.0, hi=100.0)
     signing_key_file: str = opt("", "MAVLink 2 signing: a file holding the 32-byte key (hex)")
     replay: bool = opt(False, "the connection is a recorded log: publish its state only")
     replay_rate: float = opt(1.0, "replay speed (0 = as fast as possible)", lo=0.0, hi=1000.0)

@@ -230,6 +230,8 @@ class MavlinkAutopilot:
             if t == "SET_POSITION_TARGET_LOCAL_NED":
                 self.model.on_setpoint(now_s, msg.coordinate_frame, msg.type_mask, msg.vx,
                                        msg.vy, msg.vz, msg.yaw)
+            elif t == "TIMESYNC" and msg.tc1 == 0:  # both autopilots answer at once
+                self.conn.mav.timesync_send(int(now_s * 1e9) or 1, msg.ts1)
             elif t in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"):
                 self._param(msg)
             elif t == "COMMAND_LONG" and msg.command == mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE:

@@ -50,7 +50,8 @@ from foam_common.sectors import (
 
 FREE_RANGE_M = 30.0  # beyond this a corridor counts as free (+inf): 3x d_max
 # a sector (or the whole scan) whose beams mostly measured nothing (0 or NaN: below
-# range_min, the driver's "no measurement") is blind, not free; a few dropped beams are not
+# range_min, the driver's "no measurement"; or exactly range_max: saturated) is blind, not
+# free; a few dropped beams are not
 BLIND_SHARE = 0.5
 
 
@@ -124,7 +125,10 @@ class LidarCore:
         # a beam that met the ground saw nothing beyond it: a tilted lidar (nose down while
         # accelerating) is blind ahead, and "no obstacle seen" must not read as "free"
         with np.errstate(invalid="ignore"):
-            invalid = ~(np.isinf(r) | (r >= max(cfg.range_min_m, 1e-6)))  # NaN or below
+            # NaN, below range_min (0: no measurement) or at range_max and beyond (a
+            # saturated receiver; "nothing there" is +inf)
+            invalid = ~(np.isinf(r) | ((r >= max(cfg.range_min_m, 1e-6)) &
+                                       (r < scan.range_max_m)))
         blind_scan = bool(invalid.mean() > BLIND_SHARE) if invalid.size else True
         blind = (np.bincount(sector[in_fov & invalid], minlength=m)[:m] > BLIND_SHARE * beams) \
             | (beams == 0) | blind_scan

@@ -194,14 +194,25 @@ def _finite(*xs: float) -> bool:
     return all(math.isfinite(x) for x in xs)
 
 
+def latency_speed_cap(cfg: BridgeConfig, round_trip_s: float | None) -> float:
+    """The speed at which one round trip of the link covers ``latency_budget_m``: a
+    command acts that much later and a state is that much older than the planner assumes
+    (a radio link's delay, a congested serial port)."""
+    if cfg.latency_budget_m <= 0 or not round_trip_s or round_trip_s <= 0:
+        return cfg.max_speed_m_s
+    return min(cfg.max_speed_m_s, cfg.latency_budget_m / round_trip_s)
+
+
 def decide(cfg: BridgeConfig, command: VelocityCommand | None, command_age_s: float,
-           state: VehicleState | None, home_enu: tuple[float, float] | None) -> Decision:
+           state: VehicleState | None, home_enu: tuple[float, float] | None,
+           round_trip_s: float | None = None) -> Decision:
     """The setpoint for this tick, whatever the planner sent.
 
     A command that is stale, not finite or outside the envelope never reaches the wire:
     stale (> command_stale_s) -> zero velocity; lost (> command_lost_s) or no command ->
-    nothing (the shell asks the autopilot to hold); speed clamped; altitude target clamped
-    into the band; outward motion at the geofence zeroed.
+    nothing (the shell asks the autopilot to hold); speed clamped (to ``max_speed_m_s``, and
+    lower when the link's ``round_trip_s`` is long); altitude target clamped into the band;
+    outward motion at the geofence zeroed.
     """
     if state is None:
         return Decision(None, "waiting", "no vehicle state yet")
@@ -220,7 +231,7 @@ def decide(cfg: BridgeConfig, command: VelocityCommand | None, command_age_s: fl
     if command.hold:
         hold = LocalNedSetpoint(0.0, 0.0, _climb(cfg, state, alt), yaw_enu_to_ned(state.yaw_rad))
         return Decision(hold, "streaming", "hold requested", clamped)
-    speed = min(max(command.speed_m_s, 0.0), cfg.max_speed_m_s)
+    speed = min(max(command.speed_m_s, 0.0), latency_speed_cap(cfg, round_trip_s))
     clamped |= speed != command.speed_m_s
     target = target_of_command(replace(command, speed_m_s=speed), state.yaw_rad)
     ve, vn = target.vx_enu_m_s, target.vy_enu_m_s

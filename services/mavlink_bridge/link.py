@@ -24,6 +24,8 @@ LINK_LOST_S = 5.0  # about 5 missed autopilot heartbeats
 OFFBOARD_AFTER_S = 1.2  # PX4 wants setpoints streaming for more than a second first
 MODE_RETRY_S = 2.0
 OBSTACLE_PERIOD_S = 0.1
+TIMESYNC_PERIOD_S = 1.0
+ROUND_TRIPS_KEPT = 5  # the speed clamp takes the worst of these
 MAV_RESULT_ACCEPTED = 0
 
 # MAV_CMD and message ids of common.xml (tests compare them with pymavlink's)
@@ -46,6 +48,13 @@ class SendCommand:
 
     command: int
     params: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class SendTimesync:
+    """TIMESYNC with tc1 = 0: the autopilot answers with our ``ts1``, timing the link."""
+
+    ts1: int
 
 
 @dataclass(frozen=True)
@@ -88,8 +97,8 @@ class Count:
     counter: str
 
 
-Action = (SendHeartbeat | SendCommand | SendSetpoint | SendObstacleDistance | PublishState
-          | LinkChanged | Log | Count)
+Action = (SendHeartbeat | SendCommand | SendTimesync | SendSetpoint | SendObstacleDistance
+          | PublishState | LinkChanged | Log | Count)
 
 
 class LinkCore:
@@ -123,6 +132,8 @@ class LinkCore:
         self.state: VehicleState | None = None
         self.acks: dict[int, int] = {}
         self._state_seq = 0
+        self.last_timesync_tx = 0.0
+        self.round_trips_s: list[float] = []
 
     def set_link(self, link: str, reason: str) -> list[Action]:
         """The link's state, published on each change only."""
@@ -166,6 +177,18 @@ class LinkCore:
             self.home = self.state.position_enu_m[:2]
         return [PublishState(self.state)]
 
+    def on_timesync(self, now_s: float, tc1: int, ts1: int) -> None:
+        """An answer to our TIMESYNC (tc1 set, ts1 ours: sent at ts1 ns monotonic)."""
+        if tc1 == 0 or ts1 <= 0:
+            return  # a request (from a GCS), not an answer
+        rtt = now_s - ts1 / 1e9
+        if 0.0 <= rtt < 10.0:
+            self.round_trips_s = [*self.round_trips_s, rtt][-ROUND_TRIPS_KEPT:]
+
+    @property
+    def round_trip_s(self) -> float | None:
+        return max(self.round_trips_s) if self.round_trips_s else None
+
     def on_command_ack(self, command: int, result: int) -> list[Action]:
         self.acks[command] = result
         if result != MAV_RESULT_ACCEPTED:
@@ -193,6 +216,9 @@ class LinkCore:
             return out
         if not self.intervals_set:
             out += self._request_telemetry()
+        if now_s - self.last_timesync_tx >= TIMESYNC_PERIOD_S:
+            self.last_timesync_tx = now_s
+            out.append(SendTimesync(int(now_s * 1e9)))
         if fresh or now_s - self.last_setpoint_tx >= 1.0 / c.setpoint_hz:
             self.last_setpoint_tx = now_s
             out += self._setpoint(now_s, command, command_age_s, decision)
@@ -220,7 +246,7 @@ class LinkCore:
 
     def _setpoint(self, now_s: float, command: VelocityCommand | None, age_s: float,
                   decision: PlannerDecision | None) -> list[Action]:
-        d = core.decide(self.cfg, command, age_s, self.state, self.home)
+        d = core.decide(self.cfg, command, age_s, self.state, self.home, self.round_trip_s)
         out: list[Action] = []
         if d.rejected or d.clamped:
             out.append(Count("rejected" if d.rejected else "clamped"))

@@ -30,6 +30,7 @@ from services.mavlink_bridge.link import (
     SendHeartbeat,
     SendObstacleDistance,
     SendSetpoint,
+    SendTimesync,
 )
 
 REOPEN_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 5.0)
@@ -170,6 +171,8 @@ class BridgeService(Service):
             c.on_attitude(msg.roll, msg.pitch, msg.yaw, msg.yawspeed)
         elif t == "COMMAND_ACK":
             self._do(c.on_command_ack(msg.command, msg.result))
+        elif t == "TIMESYNC":
+            c.on_timesync(time.monotonic(), msg.tc1, msg.ts1)
 
     def _do(self, actions: list[Action]) -> None:
         """Carry out what the core decided: encode, send, publish, log, count."""
@@ -178,6 +181,8 @@ class BridgeService(Service):
             if isinstance(a, SendHeartbeat):
                 mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                                    mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            elif isinstance(a, SendTimesync):
+                mav.timesync_send(0, a.ts1)
             elif isinstance(a, SendCommand):
                 mav.command_long_send(target[0], target[1], a.command, 0, *a.params)
             elif isinstance(a, SendSetpoint):

@@ -215,6 +215,9 @@ def test_a_lidar_that_measures_nothing_is_blind_not_free():
     # THEN nothing is free: every sector unknown with no free distance, blind all round
     assert all(occ.unknown) and all(d == 0.0 for d in occ.free_distance_m)
     assert np.all(occ.polar_seen_m == 0.0)
+    # nor is a saturated one: every beam at range_max
+    sat = core().process(scan(np.full(N, 40.0, np.float32)))
+    assert all(sat.unknown) and all(d == 0.0 for d in sat.free_distance_m)
     # while open sky (no return: +inf) stays free
     sky = core().process(scan(empty_ranges()))
     assert not any(sky.unknown) and all(math.isinf(d) for d in sky.free_distance_m)

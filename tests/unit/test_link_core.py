@@ -166,3 +166,21 @@ def test_the_link_state_is_reported_on_changes_only():
     c = link()
     assert c.set_link("waiting", "open") and c.set_link("waiting", "again") == []
     assert c.set_link("streaming", "ok")[0].link == "streaming"
+
+
+def test_a_slow_link_clamps_the_speed_by_its_round_trip():
+    c = link()  # latency_budget_m = 0.5
+    with_state(c, 100.0, ARDUPILOT, custom=4)
+    sync = of(c.tick(100.0, cmd(), 0.0, True, None, None), ln.SendTimesync)
+    assert len(sync) == 1 and c.round_trip_s is None
+    c.on_timesync(100.002, tc1=123, ts1=sync[0].ts1)  # 2 ms: a wire, no clamp
+    fast = of(c.tick(100.01, cmd(4.5), 0.0, True, None, None), ln.SendSetpoint)[0].setpoint
+    assert math.hypot(fast.vx_ned, fast.vy_ned) == pytest.approx(4.5)
+    c.on_timesync(101.4, tc1=123, ts1=int(101.0 * 1e9))  # 400 ms: a radio link's 200 ms each way
+    slow = of(c.tick(101.41, cmd(4.5), 0.0, True, None, None), ln.SendSetpoint)[0].setpoint
+    assert math.hypot(slow.vx_ned, slow.vy_ned) == pytest.approx(0.5 / 0.4)
+    c.on_timesync(101.5, tc1=0, ts1=5)  # a request from someone else: not a round trip
+    assert c.round_trip_s == pytest.approx(0.4)
+    off = core.latency_speed_cap(load_config(overrides=["bridge.latency_budget_m=0"],
+                                             env={}).bridge, 0.4)
+    assert off == 12.0  # the plain max_speed_m_s
