@@ -454,13 +454,26 @@ def soak(minutes: float) -> dict:
 
 
 KILL_AT_S = 3.0  # sim time into the flight
+
+
+def observe(bus: Bus) -> tuple[dict[str, float], list[tuple[float, str, object]]]:
+    """The sim's clock and every decision and link status, timed on arrival here."""
+    from foam_common.keys import SimKeys
+
+    sim_t = {"s": 0.0}
+    events: list[tuple[float, str, object]] = []  # (wall, kind, value)
+    bus.subscribe(SimKeys.clock, m.SimClock, lambda c, _t: sim_t.update(s=c.stamp_ns / 1e9))
+    bus.subscribe(bus.keys.decision, m.PlannerDecision,
+                  lambda d, _t: events.append((time.monotonic(), "decision", d)))
+    bus.subscribe(bus.keys.link, m.LinkStatus,
+                  lambda s_, _t: events.append((time.monotonic(), "link", s_)))
+    return sim_t, events
 SAFE_SPEED = {"camera": "lidar_only_speed_m_s", "lidar": "camera_only_speed_m_s"}
 
 
 def kill_one(autopilot: str, target: str, seed: int = 1) -> dict:
     """One real-time flight with the bridge and the sim autopilot; ``target`` killed with
     SIGKILL at KILL_AT_S, restarted by ``foam up --restart``; what the vehicle did."""
-    from foam_common.keys import SimKeys
 
     endpoint = f"tcp/127.0.0.1:{17990 + seed}"
     run_dir = Path(tempfile.mkdtemp(prefix=f"foam-kill-{target}-"))
@@ -472,14 +485,7 @@ def kill_one(autopilot: str, target: str, seed: int = 1) -> dict:
     time.sleep(3.0)
     cfg = load_config(overrides=[f"zenoh.connect={endpoint}"], env={})
     bus = Bus.open(cfg, "kill")
-    sim_t = {"s": 0.0}
-    events: list[tuple[float, str, object]] = []  # (wall, kind, value)
-
-    bus.subscribe(SimKeys.clock, m.SimClock, lambda c, _t: sim_t.update(s=c.stamp_ns / 1e9))
-    bus.subscribe(bus.keys.decision, m.PlannerDecision,
-                  lambda d, _t: events.append((time.monotonic(), "decision", d)))
-    bus.subscribe(bus.keys.link, m.LinkStatus,
-                  lambda s_, _t: events.append((time.monotonic(), "link", s_)))
+    sim_t, events = observe(bus)
     out: dict = {"autopilot": autopilot, "killed": target}
     try:
         deadline = time.monotonic() + 60
@@ -561,8 +567,9 @@ class LossyRelay:
         self.cond = threading.Condition()
         self.stop = threading.Event()
         self._n = 0
-        for target in (self._from_sim, self._from_bridge, self._deliver):
-            threading.Thread(target=target, daemon=True).start()
+        for target, args in ((self._receive, (self.sim_side, True)),
+                             (self._receive, (self.bridge_side, False)), (self._deliver, ())):
+            threading.Thread(target=target, args=args, daemon=True).start()
 
     def _relay(self, sock, data: bytes, addr) -> None:
         import heapq
@@ -576,24 +583,17 @@ class LossyRelay:
                                         addr))
             self.cond.notify()
 
-    def _from_sim(self) -> None:
-        self.sim_side.settimeout(0.2)
+    def _receive(self, sock, from_sim: bool) -> None:
+        sock.settimeout(0.2)
         while not self.stop.is_set():
             try:
-                data, addr = self.sim_side.recvfrom(65536)
+                data, addr = sock.recvfrom(65536)
             except OSError:
                 continue
-            self.sim_addr = addr
-            self._relay(self.bridge_side, data, self.bridge_addr)
-
-    def _from_bridge(self) -> None:
-        self.bridge_side.settimeout(0.2)
-        while not self.stop.is_set():
-            try:
-                data, _ = self.bridge_side.recvfrom(65536)
-            except OSError:
-                continue
-            if self.sim_addr is not None:
+            if from_sim:
+                self.sim_addr = addr
+                self._relay(self.bridge_side, data, self.bridge_addr)
+            elif self.sim_addr is not None:
                 self._relay(self.sim_side, data, self.sim_addr)
 
     def _deliver(self) -> None:
@@ -628,7 +628,6 @@ def fault_one(autopilot: str, fault: str, seed: int = 1) -> dict:
     import json
 
     from foam_cli.launcher import SIM_MAVLINK_PORT
-    from foam_common.keys import SimKeys
 
     port = 18100 + FAULTS.index(fault) * 2 + (autopilot == "ardupilot")
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -662,13 +661,7 @@ def fault_one(autopilot: str, fault: str, seed: int = 1) -> dict:
     time.sleep(3.0)
     cfg = load_config(overrides=[f"zenoh.connect={endpoint}"], env={})
     bus = Bus.open(cfg, "faults")
-    sim_t = {"s": 0.0}
-    events: list[tuple[float, str, object]] = []
-    bus.subscribe(SimKeys.clock, m.SimClock, lambda c, _t: sim_t.update(s=c.stamp_ns / 1e9))
-    bus.subscribe(bus.keys.decision, m.PlannerDecision,
-                  lambda d, _t: events.append((time.monotonic(), "decision", d)))
-    bus.subscribe(bus.keys.link, m.LinkStatus,
-                  lambda s_, _t: events.append((time.monotonic(), "link", s_)))
+    sim_t, events = observe(bus)
     out: dict = {"autopilot": autopilot, "fault": fault}
     fault_wall = None
     try:
