@@ -275,8 +275,8 @@ class Bus:
 
     # presence and introspection
     def announce(self, status: Callable[[], dict[str, Any]]) -> None:
-        """Hold the liveliness token and answer status queries with JSON."""
-        self._decls.append(self.session.liveliness().declare_token(self.keys.health(self.service)))
+        """Answer status queries with JSON, then hold the liveliness token: whoever sees the
+        token can query the status (the queryable is declared first, on the same link)."""
 
         def on_query(query: zenoh.Query) -> None:
             body = {"service": self.service, "vehicle_id": self.keys.vid,
@@ -287,6 +287,7 @@ class Bus:
 
         self._decls.append(self.session.declare_queryable(self.keys.status(self.service),
                                                           on_query))
+        self._decls.append(self.session.liveliness().declare_token(self.keys.health(self.service)))
 
     def close(self) -> None:
         if self._closed:
