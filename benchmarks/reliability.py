@@ -468,7 +468,33 @@ def observe(bus: Bus) -> tuple[dict[str, float], list[tuple[float, str, object]]
     bus.subscribe(bus.keys.link, m.LinkStatus,
                   lambda s_, _t: events.append((time.monotonic(), "link", s_)))
     return sim_t, events
-SAFE_SPEED = {"camera": "lidar_only_speed_m_s", "lidar": "camera_only_speed_m_s"}
+# which sensor set the planner must fall back to when one dies, and that set's speed cap
+SURVIVOR = {"camera": ("lidar-only", "lidar_only_speed_m_s"),
+            "lidar": ("camera-only", "camera_only_speed_m_s")}
+
+
+def failsafe_times(first_after, cfg, failed: str, since: float) -> dict:
+    """From the fault: the first decision that no longer uses the ``failed`` sensor (and
+    the speed cap it set), and the first fused one after it."""
+    alone, cap_field = SURVIVOR[failed]
+    out: dict = {}
+    found: list = []
+
+    def dropped(k, v) -> bool:
+        if k == "decision" and v.sensors in (alone, "none"):
+            found.append(v)
+            return True
+        return False
+
+    out["to_failsafe_s"] = first_after(dropped, since)
+    if found:
+        out["failsafe_cap_m_s"] = round(found[0].speed_cap_m_s, 2)
+        out["cap_within_limit"] = found[0].speed_cap_m_s <= getattr(cfg.planner,
+                                                                      cap_field) + 1e-6
+        out["fused_again_s"] = first_after(
+            lambda k, v: k == "decision" and v.sensors == "fused",
+            since + out["to_failsafe_s"], since)
+    return out
 
 
 def kill_one(autopilot: str, target: str, seed: int = 1) -> dict:
@@ -512,20 +538,14 @@ def kill_one(autopilot: str, target: str, seed: int = 1) -> dict:
     out["outcome"], out["min_clearance_m"] = r["outcome"], round(r["min_clearance_m"], 2)
     traj = np.array(record["trajectory"])  # t, x, y, z, speed, yaw
 
-    def first_after(pred, not_before_s: float = 0.0) -> float | None:
+    def first_after(pred, since: float = kill_wall, origin: float = kill_wall) -> float | None:
         for wall, kind, v in events:
-            if wall >= kill_wall + not_before_s and pred(kind, v):
-                return round(wall - kill_wall, 2)
+            if wall >= since and pred(kind, v):
+                return round(wall - origin, 2)
         return None
 
-    if target in SAFE_SPEED:
-        cap = getattr(cfg.planner, SAFE_SPEED[target])
-        out["to_reduced_cap_s"] = first_after(
-            lambda k, v: k == "decision" and v.speed_cap_m_s <= cap + 1e-6)
-        reduced = out["to_reduced_cap_s"]
-        out["resumed_fused_s"] = None if reduced is None else first_after(
-            lambda k, v: k == "decision" and v.sensors == "fused" and v.speed_cap_m_s > cap,
-            reduced)
+    if target in SURVIVOR:
+        out.update(failsafe_times(first_after, cfg, target, kill_wall))
     if target == "planner":
         out["bridge_hold_s"] = first_after(lambda k, v: k == "link" and v.link == "hold")
         out["bridge_asks_autopilot_hold_s"] = first_after(
@@ -703,17 +723,15 @@ def fault_one(autopilot: str, fault: str, seed: int = 1) -> dict:
     if fault_wall is None:
         return out
 
-    def first_after(pred, since: float) -> float | None:
+    def first_after(pred, since: float, origin: float | None = None) -> float | None:
         for wall, kind, v in events:
             if wall >= since and pred(kind, v):
-                return round(wall - since, 2)
+                return round(wall - (since if origin is None else origin), 2)
         return None
 
     if fault in ("camera-freeze", "lidar-zeros", "lidar-max"):
-        cap = cfg.planner.lidar_only_speed_m_s if fault == "camera-freeze" else \
-            cfg.planner.camera_only_speed_m_s
-        out["to_reduced_cap_s"] = first_after(
-            lambda k, v: k == "decision" and v.speed_cap_m_s <= cap + 1e-6, fault_wall)
+        out.update(failsafe_times(first_after, cfg,
+                                  "camera" if fault == "camera-freeze" else "lidar", fault_wall))
     if fault == "router-kill":  # the observer here is cut off too: the rest from the track
         out["streaming_after_restart_s"] = first_after(
             lambda k, v: k == "link" and v.link == "streaming", restarted_wall)
