@@ -1,8 +1,8 @@
 """From a planner's command to what an autopilot's velocity controller tracks.
 
-One function for the three places that need it: the bridge (before it converts to NED
-and applies the envelope), the sim's MAVLink autopilot (after it converts the wire's NED
-back) and the in-process sim's ideal autopilot.
+One function for the two places that turn a command into one: the bridge (before it
+converts to NED and applies the envelope) and the in-process sim's ideal autopilot. The
+sim's MAVLink autopilot tracks the same :class:`VelocityTargetEnu`, decoded from the wire.
 """
 
 from __future__ import annotations
@@ -29,11 +29,13 @@ class VelocityTargetEnu:
     vz_enu_m_s: float | None = None
 
 
-def target_of_command(command: VelocityCommand, yaw_now_enu_rad: float) -> VelocityTargetEnu:
+def target_of_command(command: VelocityCommand, yaw_now_enu_rad: float,
+                      speed_m_s: float | None = None) -> VelocityTargetEnu:
     """The command as a velocity target: speed along the course with the commanded yaw,
-    or (``hold``) zero velocity with the yaw kept."""
+    or (``hold``) zero velocity with the yaw kept. ``speed_m_s`` replaces the commanded
+    speed (the bridge's envelope clamps it)."""
     if command.hold:
         return VelocityTargetEnu(0.0, 0.0, yaw_now_enu_rad, command.altitude_m)
-    v = command.speed_m_s
+    v = command.speed_m_s if speed_m_s is None else speed_m_s
     return VelocityTargetEnu(v * math.cos(command.course_rad), v * math.sin(command.course_rad),
                              command.yaw_rad, command.altitude_m)

@@ -122,8 +122,6 @@ class LidarCore:
         ahead = px > -cfg.corridor_half_width_m
         free = corridor_free_distance(self._dir, px[ahead], py[ahead],
                                       cfg.corridor_half_width_m)
-        # a beam that met the ground saw nothing beyond it: a tilted lidar (nose down while
-        # accelerating) is blind ahead, and "no obstacle seen" must not read as "free"
         with np.errstate(invalid="ignore"):
             # NaN, below range_min (0: no measurement) or at range_max and beyond (a
             # saturated receiver; "nothing there" is +inf)
@@ -133,6 +131,8 @@ class LidarCore:
         blind = (np.bincount(sector[in_fov & invalid], minlength=m)[:m] > BLIND_SHARE * beams) \
             | (beams == 0) | blind_scan
         free = np.where(blind, 0.0, free)
+        # a beam that met the ground saw nothing beyond it: a tilted lidar (nose down while
+        # accelerating) is blind ahead, and "no obstacle seen" must not read as "free"
         seen = ground & in_fov
         if seen.any():
             horizontal = r[seen] * math.cos(pitch_rad)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import IntFlag
 
 from foam_common.config import BridgeConfig
@@ -233,7 +233,7 @@ def decide(cfg: BridgeConfig, command: VelocityCommand | None, command_age_s: fl
         return Decision(hold, "streaming", "hold requested", clamped)
     speed = min(max(command.speed_m_s, 0.0), latency_speed_cap(cfg, round_trip_s))
     clamped |= speed != command.speed_m_s
-    target = target_of_command(replace(command, speed_m_s=speed), state.yaw_rad)
+    target = target_of_command(command, state.yaw_rad, speed)
     ve, vn = target.vx_enu_m_s, target.vy_enu_m_s
     if cfg.geofence_radius_m > 0 and home_enu is not None:
         dx = state.position_enu_m[0] - home_enu[0]

@@ -90,7 +90,6 @@ class PlannerService(Service):
             self.command_out.put(out.command)
         self.decision_out.put(d)
 
-
     def _await_lockstep(self, state: m.VehicleState) -> None:
         """In lockstep, the occupancies the sim held before this state, whichever way they
         came (the camera's and the sim's samples travel separately)."""
