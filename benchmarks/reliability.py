@@ -468,12 +468,46 @@ def observe(bus: Bus) -> tuple[dict[str, float], list[tuple[float, str, object]]
     bus.subscribe(bus.keys.link, m.LinkStatus,
                   lambda s_, _t: events.append((time.monotonic(), "link", s_)))
     return sim_t, events
+
+
+def first_after(events, pred, since: float, origin: float | None = None) -> float | None:
+    """Seconds from ``origin`` (default ``since``) to the first event after ``since``
+    that ``pred(kind, value)`` accepts."""
+    for wall, kind, v in events:
+        if wall >= since and pred(kind, v):
+            return round(wall - (since if origin is None else origin), 2)
+    return None
+
+
+def flight_result(run_dir: Path, out: dict) -> np.ndarray | None:
+    """The episode's outcome, time and clearance into ``out``; its trajectory (t, x, y, z,
+    speed, yaw), or None when the sim wrote no result."""
+    import json
+
+    path = run_dir / "result.json"
+    if not path.exists():
+        out["outcome"] = "no result"
+        return None
+    record = json.loads(path.read_text())
+    r = record["result"]
+    out["outcome"], out["min_clearance_m"] = r["outcome"], round(r["min_clearance_m"], 2)
+    out["time_s"] = round(r["time_s"], 1)
+    return np.array(record["trajectory"])
+
+
+def below_half_m_s_after(traj: np.ndarray, t0_s: float) -> float | None:
+    """Seconds from sim time ``t0_s`` until the vehicle is below 0.5 m/s."""
+    after = traj[traj[:, 0] >= t0_s]
+    slow = after[after[:, 4] < 0.5]
+    return round(float(slow[0, 0] - t0_s), 2) if len(slow) else None
+
+
 # which sensor set the planner must fall back to when one dies, and that set's speed cap
 SURVIVOR = {"camera": ("lidar-only", "lidar_only_speed_m_s"),
             "lidar": ("camera-only", "camera_only_speed_m_s")}
 
 
-def failsafe_times(first_after, cfg, failed: str, since: float) -> dict:
+def failsafe_times(events, cfg, failed: str, since: float) -> dict:
     """From the fault: the first decision that no longer uses the ``failed`` sensor (and
     the speed cap it set), and the first fused one after it."""
     alone, cap_field = SURVIVOR[failed]
@@ -486,13 +520,13 @@ def failsafe_times(first_after, cfg, failed: str, since: float) -> dict:
             return True
         return False
 
-    out["to_failsafe_s"] = first_after(dropped, since)
+    out["to_failsafe_s"] = first_after(events, dropped, since)
     if found:
         out["failsafe_cap_m_s"] = round(found[0].speed_cap_m_s, 2)
         out["cap_within_limit"] = found[0].speed_cap_m_s <= getattr(cfg.planner,
                                                                       cap_field) + 1e-6
         out["fused_again_s"] = first_after(
-            lambda k, v: k == "decision" and v.sensors == "fused",
+            events, lambda k, v: k == "decision" and v.sensors == "fused",
             since + out["to_failsafe_s"], since)
     return out
 
@@ -527,36 +561,22 @@ def kill_one(autopilot: str, target: str, seed: int = 1) -> dict:
         up.kill()
     finally:
         bus.close()
-    result_path = run_dir / "result.json"
-    if not result_path.exists():
-        out["outcome"] = "no result"
+    traj = flight_result(run_dir, out)
+    if traj is None:
         return out
-    import json
 
-    record = json.loads(result_path.read_text())
-    r = record["result"]
-    out["outcome"], out["min_clearance_m"] = r["outcome"], round(r["min_clearance_m"], 2)
-    traj = np.array(record["trajectory"])  # t, x, y, z, speed, yaw
-
-    def first_after(pred, since: float = kill_wall, origin: float = kill_wall) -> float | None:
-        for wall, kind, v in events:
-            if wall >= since and pred(kind, v):
-                return round(wall - origin, 2)
-        return None
+    def since_kill(pred) -> float | None:
+        return first_after(events, pred, kill_wall)
 
     if target in SURVIVOR:
-        out.update(failsafe_times(first_after, cfg, target, kill_wall))
+        out.update(failsafe_times(events, cfg, target, kill_wall))
     if target == "planner":
-        out["bridge_hold_s"] = first_after(lambda k, v: k == "link" and v.link == "hold")
-        out["bridge_asks_autopilot_hold_s"] = first_after(
+        out["bridge_hold_s"] = since_kill(lambda k, v: k == "link" and v.link == "hold")
+        out["bridge_asks_autopilot_hold_s"] = since_kill(
             lambda k, v: k == "link" and v.link == "lost")
     if target in ("planner", "mavlink"):
-        out["streaming_again_s"] = first_after(
-            lambda k, v: k == "link" and v.link == "streaming")
-        after = traj[traj[:, 0] >= kill_sim]
-        slow = after[after[:, 4] < 0.5]
-        out["vehicle_below_0.5_m_s_after_s"] = round(float(slow[0, 0] - kill_sim), 2) \
-            if len(slow) else None
+        out["streaming_again_s"] = since_kill(lambda k, v: k == "link" and v.link == "streaming")
+        out["vehicle_below_0.5_m_s_after_s"] = below_half_m_s_after(traj, kill_sim)
     return out
 
 
@@ -645,7 +665,6 @@ FAULTS = ("camera-freeze", "lidar-zeros", "lidar-max", "mode-refused", "mavlink-
 
 def fault_one(autopilot: str, fault: str, seed: int = 1) -> dict:
     """One real-time flight with the bridge and the sim autopilot and one fault."""
-    import json
 
     from foam_cli.launcher import SIM_MAVLINK_PORT
 
@@ -705,40 +724,24 @@ def fault_one(autopilot: str, fault: str, seed: int = 1) -> dict:
             relay.close()
         if router is not None:
             router.kill()
-    result_path = run_dir / "result.json"
     sim_log = (run_dir / "sim.log").read_text(errors="replace") if \
         (run_dir / "sim.log").exists() else ""
     out["autopilot_failsafes"] = sum(sim_log.count(s_) for s_ in (
         "offboard lost", "guided velocity timeout"))
     out["mode_refusals"] = sim_log.count("refused")
-    if not result_path.exists():
-        out["outcome"] = "no result"
+    traj = flight_result(run_dir, out)
+    if traj is None:
         return out
-    record = json.loads(result_path.read_text())
-    r = record["result"]
-    out["outcome"], out["min_clearance_m"] = r["outcome"], round(r["min_clearance_m"], 2)
-    out["time_s"] = round(r["time_s"], 1)
-    traj = np.array(record["trajectory"])  # t, x, y, z, speed, yaw
     out["max_speed_m_s"] = round(float(traj[:, 4].max()), 2)
     if fault_wall is None:
         return out
-
-    def first_after(pred, since: float, origin: float | None = None) -> float | None:
-        for wall, kind, v in events:
-            if wall >= since and pred(kind, v):
-                return round(wall - (since if origin is None else origin), 2)
-        return None
-
     if fault in ("camera-freeze", "lidar-zeros", "lidar-max"):
-        out.update(failsafe_times(first_after, cfg,
+        out.update(failsafe_times(events, cfg,
                                   "camera" if fault == "camera-freeze" else "lidar", fault_wall))
     if fault == "router-kill":  # the observer here is cut off too: the rest from the track
         out["streaming_after_restart_s"] = first_after(
-            lambda k, v: k == "link" and v.link == "streaming", restarted_wall)
-    after = traj[traj[:, 0] >= out["fault_sim_s"]]
-    slow = after[after[:, 4] < 0.5]
-    out["vehicle_below_0.5_m_s_after_s"] = round(float(slow[0, 0] - out["fault_sim_s"]), 2) \
-        if len(slow) else None
+            events, lambda k, v: k == "link" and v.link == "streaming", restarted_wall)
+    out["vehicle_below_0.5_m_s_after_s"] = below_half_m_s_after(traj, out["fault_sim_s"])
     return out
 
 

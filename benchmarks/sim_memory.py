@@ -1,0 +1,65 @@
+"""Where the sim's memory goes over episodes: RSS against Python's own heap.
+
+    python benchmarks/sim_memory.py [--episodes 25] [--no-camera] [--trim] [--json PATH]
+
+In one process, forest episodes of 4 s (seeds 0, 1, ...) through ``Episode`` and
+``Pipeline`` (the foam planner, or lidar-only with ``--no-camera``), each closed and
+garbage-collected; ``--trim`` also hands freed heap back (glibc ``malloc_trim``), so what
+remains is memory still held. Figures: RSS after each episode, its growth per episode
+after the third, and tracemalloc's growth of Python's heap over the same episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import gc
+import os
+import tracemalloc
+
+from report import report
+
+from foam_common.config import load_config, planner_preset
+from sim.episode import Episode
+from sim.inproc import Pipeline
+from sim.worlds import build_world
+
+WARM = 3  # episodes before the growth is measured
+
+
+def rss_mb() -> float:
+    with open(f"/proc/{os.getpid()}/status") as f:
+        return next(int(line.split()[1]) / 1024 for line in f if line.startswith("VmRSS"))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--episodes", type=int, default=25)
+    p.add_argument("--no-camera", action="store_true")
+    p.add_argument("--trim", action="store_true", help="malloc_trim(0) after each episode")
+    p.add_argument("--json")
+    args = p.parse_args()
+    camera = not args.no_camera
+    cfg = load_config(overrides=[*planner_preset("foam" if camera else "lidar-only"),
+                                 "sim.t_max_s=4"], env={})
+    libc = ctypes.CDLL("libc.so.6") if args.trim else None
+    tracemalloc.start()
+    rss, heap = [], []
+    for seed in range(args.episodes):
+        ep = Episode(build_world("forest", seed), cfg.sim, camera=camera)
+        Pipeline(cfg).run(ep)
+        ep.close()
+        gc.collect()
+        if libc is not None:
+            libc.malloc_trim(0)
+        rss.append(round(rss_mb(), 1))
+        heap.append(tracemalloc.get_traced_memory()[0] / 2**20)
+    n = len(rss) - WARM
+    report({"camera": camera, "trim": args.trim, "rss_mb": rss,
+            "rss_growth_mb_per_episode": round((rss[-1] - rss[WARM - 1]) / n, 2) if n else None,
+            "python_heap_growth_mb": round(heap[-1] - heap[WARM - 1], 3) if n else None},
+           args.json)
+
+
+if __name__ == "__main__":
+    main()
