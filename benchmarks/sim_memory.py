@@ -55,8 +55,11 @@ def main() -> None:
         rss.append(round(rss_mb(), 1))
         heap.append(tracemalloc.get_traced_memory()[0] / 2**20)
     n = len(rss) - WARM
+    half = len(rss) // 2  # allocators settle in the first episodes: the second half says more
     report({"camera": camera, "trim": args.trim, "rss_mb": rss,
             "rss_growth_mb_per_episode": round((rss[-1] - rss[WARM - 1]) / n, 2) if n else None,
+            "rss_growth_mb_per_episode_second_half":
+                round((rss[-1] - rss[half - 1]) / (len(rss) - half), 2) if half else None,
             "python_heap_growth_mb": round(heap[-1] - heap[WARM - 1], 3) if n else None},
            args.json)
 
