@@ -65,6 +65,7 @@ from foam_common import messages as m
 from foam_common.bus import Bus, open_session, query_status, router_config
 from foam_common.codec import encode
 from foam_common.config import load_config
+from foam_common.runtime import CLOCK_OFFSET_FILE_ENV
 from sim.autopilot import AutopilotThread
 
 REPO = Path(__file__).resolve().parents[1]
@@ -450,6 +451,9 @@ def soak(minutes: float) -> dict:
                                             for k in minutes_seen]
     out["errors"] = {n: {k: c[k] for k in ("rejected", "dropped", "handler_errors") if c.get(k)}
                      for n, c in status.items()}
+    # the bridge's own count of each streamed setpoint's command age (sent − stamp)
+    out["wire_age_setpoints"] = {k: v for c in status.values() for k, v in sorted(c.items())
+                                 if k.startswith("wire_age_")}
     return out
 
 
@@ -660,7 +664,9 @@ class LossyRelay:
 
 FAULT_AT_S = 3.0
 FAULTS = ("camera-freeze", "lidar-zeros", "lidar-max", "mode-refused", "mavlink-loss-10",
-          "mavlink-loss-30", "mavlink-delay-200", "router-kill")
+          "mavlink-loss-30", "mavlink-delay-200", "router-kill", "clock-forward-5s",
+          "clock-back-5s")
+CLOCK_STEP_S = {"clock-forward-5s": 5.0, "clock-back-5s": -5.0}
 
 
 def fault_one(autopilot: str, fault: str, seed: int = 1) -> dict:
@@ -692,11 +698,15 @@ def fault_one(autopilot: str, fault: str, seed: int = 1) -> dict:
         router = start_router()
         time.sleep(1.0)
         extra = ["--router", endpoint]
+    env = dict(os.environ)
+    clock_file = run_dir / "clock-offset-s"
+    if fault in CLOCK_STEP_S:  # every process of the graph on one stepped host clock
+        env[CLOCK_OFFSET_FILE_ENV] = str(clock_file)
     up = subprocess.Popen([str(BIN / "foam"), "up", "--autopilot", autopilot, "--world",
                            "forest", "--seed", str(seed), "--exit-after", "--run-dir",
                            str(run_dir), *extra, *(a for s_ in sets for a in ("--set", s_)),
                            "--log-level", "WARNING"],
-                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     time.sleep(3.0)
     cfg = load_config(overrides=[f"zenoh.connect={endpoint}"], env={})
     bus = Bus.open(cfg, "faults")
@@ -708,6 +718,8 @@ def fault_one(autopilot: str, fault: str, seed: int = 1) -> dict:
         while sim_t["s"] < FAULT_AT_S and time.monotonic() < deadline and up.poll() is None:
             time.sleep(0.02)
         fault_wall, out["fault_sim_s"] = time.monotonic(), round(sim_t["s"], 2)
+        if fault in CLOCK_STEP_S:
+            clock_file.write_text(f"{CLOCK_STEP_S[fault]:+g}\n")
         if router is not None:
             router.kill()
             router.wait()
@@ -738,6 +750,12 @@ def fault_one(autopilot: str, fault: str, seed: int = 1) -> dict:
     if fault in ("camera-freeze", "lidar-zeros", "lidar-max"):
         out.update(failsafe_times(events, cfg,
                                   "camera" if fault == "camera-freeze" else "lidar", fault_wall))
+    if fault in CLOCK_STEP_S:  # what the step did to the decisions in the next 3 s
+        after = [v for wall, k, v in events
+                 if k == "decision" and fault_wall <= wall < fault_wall + 3.0]
+        out["decisions_3s_after"] = len(after)
+        out["failsafe_decisions_3s_after"] = sum(v.mode == "failsafe" for v in after)
+        out["failsafe_reasons"] = sorted({v.reason for v in after if v.mode == "failsafe"})
     if fault == "router-kill":  # the observer here is cut off too: the rest from the track
         out["streaming_after_restart_s"] = first_after(
             events, lambda k, v: k == "link" and v.link == "streaming", restarted_wall)
@@ -745,8 +763,9 @@ def fault_one(autopilot: str, fault: str, seed: int = 1) -> dict:
     return out
 
 
-def fault_matrix() -> dict:
-    rows = [fault_one(ap, f) for ap in ("px4", "ardupilot") for f in FAULTS]
+def fault_matrix(only: list[str] | None = None) -> dict:
+    rows = [fault_one(ap, f) for ap in ("px4", "ardupilot") for f in FAULTS
+            if not only or f in only]
     return {"runs": rows, "collisions": sum(r.get("outcome") == "collision" for r in rows)}
 
 
@@ -757,10 +776,12 @@ def main() -> None:
     p.add_argument("--per-key", type=int, default=100_000)
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--rate", type=float, default=10_000.0)
+    p.add_argument("--only", nargs="+", choices=FAULTS, help="faults: these of the matrix")
     p.add_argument("--json")
     args = p.parse_args()
     run = {"fuzz": lambda: fuzz(args.per_key), "flood": lambda: flood(args.seconds, args.rate),
-           "soak": lambda: soak(args.minutes), "kill": kill_matrix, "faults": fault_matrix}
+           "soak": lambda: soak(args.minutes), "kill": kill_matrix,
+           "faults": lambda: fault_matrix(args.only)}
     out = run[args.what]()
     report(out, args.json)
 

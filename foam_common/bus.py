@@ -32,7 +32,7 @@ import zenoh
 from foam_common.codec import DecodeError, decode, encode
 from foam_common.config import ConfigError, FoamConfig, ZenohConfig, load_config
 from foam_common.keys import Keys
-from foam_common.runtime import Counters, RateLimitedLog
+from foam_common.runtime import Counters, RateLimitedLog, now_ns
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -242,7 +242,7 @@ class Bus:
         Malformed samples are logged (rate-limited), counted as rejected and dropped.
         """
         def callback(sample: zenoh.Sample) -> None:
-            arrived = time.time_ns()
+            arrived = now_ns()
             try:
                 msg = decode(sample.payload.to_bytes(), cls)
             except DecodeError as exc:
@@ -263,7 +263,7 @@ class Bus:
         """Every sample on ``key_expr`` undecoded: (key, payload, arrival ns). For tools
         that keep envelopes as they are (the recorder); the callback must not block."""
         def callback(sample: zenoh.Sample) -> None:
-            on_sample(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+            on_sample(str(sample.key_expr), sample.payload.to_bytes(), now_ns())
 
         self._decls.append(self.session.declare_subscriber(key_expr, _in_order(callback)))
         self.declared["subscribes"].append(key_expr)

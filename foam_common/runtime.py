@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -17,9 +19,48 @@ def setup_logging(level: str = "INFO") -> None:
                         format="%(asctime)s %(levelname).1s %(name)s: %(message)s")
 
 
-def now_ns() -> int:
-    """Wall-clock time for stamps (shared across processes on one machine)."""
-    return time.time_ns()
+CLOCK_OFFSET_FILE_ENV = "FOAM_FAULT_CLOCK_OFFSET_FILE"
+CLOCK_OFFSET_REREAD_S = 0.01
+
+
+class _SteppedClock:
+    """The wall clock plus an offset read from a file: a step of the host's clock (an NTP
+    step) injected in a test, in every process given the file at once. Re-read at most
+    every 10 ms; a missing or unreadable file is no step. Monotonic time is untouched, as
+    in a real step."""
+
+    def __init__(self, path: str) -> None:
+        self.path, self.offset_ns, self._next_read = path, 0, 0.0
+
+    def __call__(self) -> int:
+        mono = time.monotonic()
+        if mono >= self._next_read:
+            self._next_read = mono + CLOCK_OFFSET_REREAD_S
+            try:
+                with open(self.path) as f:
+                    self.offset_ns = int(float(f.read().strip() or 0) * NS_PER_S)
+            except (OSError, ValueError):
+                self.offset_ns = 0
+        return time.time_ns() + self.offset_ns
+
+
+def _wall_clock() -> Callable[[], int]:
+    path = os.environ.get(CLOCK_OFFSET_FILE_ENV)
+    return _SteppedClock(path) if path else time.time_ns
+
+
+now_ns: Callable[[], int] = _wall_clock()
+"""Wall-clock ns for stamps (shared across processes on one machine). Stamps order and
+pair messages; how long ago something *arrived* is measured on the monotonic clock
+(:class:`foam_common.bus.Latest`), which a step of the wall clock leaves alone."""
+
+
+def clock_step_ns() -> int:
+    """The injected step now in :func:`now_ns` (0 without one)."""
+    if isinstance(now_ns, _SteppedClock):
+        now_ns()
+        return now_ns.offset_ns
+    return 0
 
 
 def age_s(stamp_ns: int, now: int) -> float:

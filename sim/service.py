@@ -24,7 +24,7 @@ import zenoh
 from foam_common import messages as m
 from foam_common.bus import query_status
 from foam_common.keys import SimKeys
-from foam_common.runtime import NS_PER_S, now_ns
+from foam_common.runtime import NS_PER_S, clock_step_ns, now_ns
 from foam_common.service import Service, service_main
 from sim import lockstep as lockstep_protocol
 from sim.episode import Episode
@@ -122,6 +122,7 @@ class SimService(Service):
         self.log.info("episode: world %s seed %d, %.1f m/s, renderer %s", world.name, seed,
                       speed, self.episode.scene.renderer_name)
         self._goal_sent = False
+        self._wall_offset_ns = 0
         self._goal_sent_to_planner = False
         self._goal_resent_s = 0.0
         self._wall0 = time.monotonic()
@@ -243,8 +244,10 @@ class SimService(Service):
         if not self._goal_sent:
             self._goal_sent = True
             self._wall0 = time.monotonic()
-            ep.stamp_offset_ns = time.time_ns() - ep.time_ns  # stamps on the wall clock
+            self._wall_offset_ns = time.time_ns() - ep.time_ns
             self.mode.set("flying", "over MAVLink")
+        # the sensors' stamps on the host's wall clock, which may be stepped (a test's fault)
+        ep.stamp_offset_ns = self._wall_offset_ns + clock_step_ns()
         ap.model.refuse_flight_mode = any(kind == "mode-refused" and ep.time_ns >= t_s * NS_PER_S
                                           for kind, t_s in ep.faults)
         ap.step(self._autopilot_base_s + ep.time_ns / NS_PER_S, ep.quad)

@@ -203,6 +203,19 @@ def latency_speed_cap(cfg: BridgeConfig, round_trip_s: float | None) -> float:
     return min(cfg.max_speed_m_s, cfg.latency_budget_m / round_trip_s)
 
 
+WIRE_AGE_BUCKETS_MS = (50, 100, 300)
+
+
+def wire_age_bucket(age_ns: int) -> str:
+    """The counter a streamed setpoint's command age falls in: the age on the wire
+    (setpoint sent − the command's stamp) as a histogram in the bridge's status."""
+    age_ms = age_ns / 1e6
+    for edge in WIRE_AGE_BUCKETS_MS:
+        if age_ms <= edge:
+            return f"wire_age_le_{edge}ms"
+    return f"wire_age_over_{WIRE_AGE_BUCKETS_MS[-1]}ms"
+
+
 def decide(cfg: BridgeConfig, command: VelocityCommand | None, command_age_s: float,
            state: VehicleState | None, home_enu: tuple[float, float] | None,
            round_trip_s: float | None = None) -> Decision:

@@ -63,6 +63,7 @@ class SendSetpoint:
 
     setpoint: core.LocalNedSetpoint
     time_boot_ms: int
+    command_stamp_ns: int | None = None  # the planner command it carries (None: our hold)
 
 
 @dataclass(frozen=True)
@@ -257,7 +258,9 @@ class LinkCore:
             self.streaming_since = None
             return out + self.set_link(d.link, d.reason)
         self.hold_requested = False
-        out += [SendSetpoint(d.setpoint, int(now_s * 1000) & 0xFFFFFFFF), Count("published")]
+        carried = command.stamp_ns if command is not None and d.link == "streaming" else None
+        out += [SendSetpoint(d.setpoint, int(now_s * 1000) & 0xFFFFFFFF, carried),
+                Count("published")]
         self.streaming_since = self.streaming_since or now_s
         out += self.set_link(d.link, d.reason)
         return out + self._mode_and_arming(now_s, decision)

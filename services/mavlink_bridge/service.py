@@ -191,6 +191,8 @@ class BridgeService(Service):
                     a.time_boot_ms, target[0], target[1], mavutil.mavlink.MAV_FRAME_LOCAL_NED,
                     sp.type_mask, 0, 0, 0, sp.vx_ned, sp.vy_ned, sp.vz_ned, 0, 0, 0,
                     sp.yaw_ned, 0)
+                if a.command_stamp_ns is not None:
+                    self.counters.add(core.wire_age_bucket(now_ns() - a.command_stamp_ns))
             elif isinstance(a, SendObstacleDistance):
                 mav.obstacle_distance_send(
                     int(time.time() * 1e6), mavutil.mavlink.MAV_DISTANCE_SENSOR_LASER,

@@ -16,3 +16,22 @@ def test_age_is_monotonic_so_a_wall_clock_step_changes_nothing():
     time.sleep(0.05)
     assert 0.04 <= slot.age_s < 5.0
     assert slot.arrived_ns < time.time_ns() - 9_000_000_000  # the wall stamp is kept as given
+
+
+def test_a_stepped_clock_follows_its_offset_file_and_only_the_wall_clock(tmp_path,
+                                                                          monkeypatch):
+    from foam_common import runtime
+
+    offset = tmp_path / "offset-s"
+    clock = runtime._SteppedClock(str(offset))
+    assert abs(clock() - time.time_ns()) < 50_000_000  # no file yet: no step
+    offset.write_text("-5\n")
+    monkeypatch.setattr(runtime, "CLOCK_OFFSET_REREAD_S", 0.0)
+    clock._next_read = 0.0
+    mono = time.monotonic()
+    assert abs(clock() - (time.time_ns() - 5_000_000_000)) < 50_000_000
+    assert clock.offset_ns == -5_000_000_000
+    assert time.monotonic() - mono < 1.0  # the monotonic clock did not move with it
+    offset.write_text("not a number")
+    clock._next_read = 0.0
+    assert clock.offset_ns == -5_000_000_000 and abs(clock() - time.time_ns()) < 50_000_000

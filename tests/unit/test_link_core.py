@@ -114,6 +114,18 @@ def test_a_lost_planner_stops_the_stream_and_asks_for_a_hold_once():
     stale = c.tick(1.3, cmd(), 0.5, True, None, None)  # stale: a zero-velocity hold is sent
     sp = of(stale, ln.SendSetpoint)[0].setpoint
     assert (sp.vx_ned, sp.vy_ned) == (0.0, 0.0) and of(stale, ln.LinkChanged)[0].link == "hold"
+    assert of(stale, ln.SendSetpoint)[0].command_stamp_ns is None  # our hold, not the command
+
+
+def test_a_streamed_setpoint_names_its_command_so_its_wire_age_is_counted():
+    c = link()
+    with_state(c, 1.0, ARDUPILOT, custom=4)
+    sent = of(c.tick(1.0, cmd(), 0.0, True, None, None), ln.SendSetpoint)
+    assert sent[0].command_stamp_ns == cmd().stamp_ns
+    ms = 1_000_000
+    assert [core.wire_age_bucket(a * ms) for a in (12, 50, 51, 100, 299, 301)] == [
+        "wire_age_le_50ms", "wire_age_le_50ms", "wire_age_le_100ms", "wire_age_le_100ms",
+        "wire_age_le_300ms", "wire_age_over_300ms"]
 
 
 def test_a_non_finite_command_is_counted_and_never_streamed():
