@@ -67,9 +67,18 @@ def age_s(stamp_ns: int, now: int) -> float:
     return (now - stamp_ns) / NS_PER_S
 
 
+FUTURE_TOLERANCE_S = 0.5  # a stamp this far ahead of now was made before the clock stepped back
+
+
 def is_stale(stamp_ns: int | None, now: int, max_age_s: float) -> bool:
-    """True when there is no data or it is older than ``max_age_s``."""
-    return stamp_ns is None or age_s(stamp_ns, now) > max_age_s
+    """True when there is no data, it is older than ``max_age_s``, or it is stamped more
+    than ``FUTURE_TOLERANCE_S`` ahead of ``now``: made before the wall clock stepped back,
+    its age is unknown (a dead sensor's last message would otherwise look fresh for as long
+    as the step)."""
+    if stamp_ns is None:
+        return True
+    age = age_s(stamp_ns, now)
+    return age > max_age_s or age < -FUTURE_TOLERANCE_S
 
 
 class Shutdown:

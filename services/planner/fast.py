@@ -62,6 +62,7 @@ import numpy as np
 
 from foam_common.config import PlannerConfig
 from foam_common.messages import SectorOccupancy, VehicleState
+from foam_common.runtime import FUTURE_TOLERANCE_S
 from foam_common.sectors import polar_bearings_rad, polar_bin, sector_of_bearing, wrap_angle
 
 G = 9.81
@@ -251,6 +252,7 @@ class FastPlanner:
         fine = np.arange(-FINE_SPAN_RAD, FINE_SPAN_RAD + 1e-9, FINE_STEP_RAD)
         coarse = np.arange(FINE_SPAN_RAD + COARSE_STEP_RAD, math.pi + 1e-9, COARSE_STEP_RAD)
         self.course_offsets = np.concatenate([fine, coarse, -coarse])  # from the desired
+        self.clock_steps_back = 0
         self.reset()
 
     def reset(self) -> None:
@@ -272,6 +274,13 @@ class FastPlanner:
     # ------------------------------------------------------------ inputs
 
     def note_state(self, state: VehicleState) -> None:
+        if self._poses and state.stamp_ns < self._poses[-1][0] - FUTURE_TOLERANCE_S * 1e9:
+            # the wall clock stepped back (NTP): the memory's stamps are now in the future
+            # of every new one and would outlive them (the new scans were pruned as the
+            # oldest, the field froze: a collision in benchmarks/reliability.py). Forget it;
+            # the sensors refill it within a scan.
+            self.clock_steps_back += 1
+            self.reset()
         self._poses.append((state.stamp_ns, *state.position_enu_m[:2], state.yaw_rad))
         while self._poses and state.stamp_ns - self._poses[0][0] > STATE_HISTORY_S * 1e9:
             self._poses.popleft()
@@ -288,8 +297,10 @@ class FastPlanner:
         """Remember each new profile (the lidar's scan, the metric camera's view) and
         rebuild the field over the returns of every sensor's remembered profiles: a place
         either sensor sees an obstacle at is an obstacle."""
+        now_ns = self._poses[-1][0] if self._poses else None
         new = [p for p in profiles if p.polar_range_m is not None and
-               self._last_stamp.get(p.source) != p.stamp_ns]
+               self._last_stamp.get(p.source) != p.stamp_ns and
+               (now_ns is None or p.stamp_ns <= now_ns + FUTURE_TOLERANCE_S * 1e9)]
         if not new:
             return
         for p in new:

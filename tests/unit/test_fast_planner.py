@@ -199,6 +199,32 @@ def test_a_scan_is_placed_where_it_was_taken():
     assert float(field.at(np.array([[5.8, 0.0]]))[0]) > 0.3
 
 
+def test_after_the_wall_clock_steps_back_the_new_scans_count_and_the_old_are_forgotten():
+    # GIVEN a second of open scans, then the host's clock steps 5 s back (NTP) and the next
+    # scan, stamped 5 s "earlier", shows a trunk 4 m ahead
+    p = planner()
+    for k in range(10):
+        t = T0 + k * 100_000_000
+        p.step(t, state(stamp=t, vel=(5.0, 0.0)), None, lidar([]))
+    back = T0 - 5_000_000_000
+    out = p.step(back, state(stamp=back, vel=(5.0, 0.0)), None, lidar([(4.0, 0.0, 0.3)],
+                                                                        stamp=back))
+    # THEN the step is noticed, the field holds the new trunk and the vehicle keeps clear
+    # (before: the new scan was pruned as the oldest and the field stayed open for 5 s)
+    assert p.fast.clock_steps_back == 1
+    assert float(p.fast._field.at(np.array([[3.8, 0.0]]))[0]) < 0.3
+    assert abs(out.command.course_rad) > math.radians(5) or out.command.speed_m_s < 4.0
+
+
+def test_a_message_stamped_from_before_a_backward_step_is_stale_not_fresh():
+    from foam_common.runtime import is_stale
+
+    now = T0
+    assert not is_stale(now + 100_000_000, now, 0.3)  # a frame a little newer: fine
+    assert is_stale(now + 5_000_000_000, now, 0.3)  # 5 s in the future: age unknown
+    assert is_stale(now - 400_000_000, now, 0.3) and not is_stale(now - 200_000_000, now, 0.3)
+
+
 # ------------------------------------------------------------------ baselines
 
 
