@@ -55,7 +55,8 @@ class SimService(Service):
         self.state_out = self.bus.publisher(k.state, lossless=lossless)
         self.goal_out = self.bus.publisher(k.goal, lossless=True)  # once per episode
         self.clock_out = self.bus.publisher(SimKeys.clock)
-        self.result_out = self.bus.publisher(SimKeys.episode_result)
+        # once per episode, and whoever runs episodes waits for it: never dropped
+        self.result_out = self.bus.publisher(SimKeys.episode_result, lossless=True)
         self.started_out = self.bus.publisher(SimKeys.episode_started, lossless=True)
         self.world_out = self.bus.publisher(SimKeys.world, lossless=True)
         self.tick_out = self.bus.publisher(SimKeys.lockstep_tick, lossless=lossless)
@@ -66,6 +67,7 @@ class SimService(Service):
         self.bus.subscribe(k.decision, m.PlannerDecision, lambda d, t: self._answer(decision=d))
         self.autopilot = None
         self._autopilot_base_s = 0.0
+        self._finished_wall: float | None = None  # the episode ended: the sim is idle
         if self.cfg.sim.autopilot != "none":
             from sim.autopilot import MavlinkAutopilot
 
@@ -114,8 +116,9 @@ class SimService(Service):
         if self.episode is not None:
             # the autopilot's clock runs on across episodes: its heartbeat, telemetry and
             # setpoint-loss timers would stall for as long as the last episode lasted
-            self._autopilot_base_s += self.episode.time_ns / NS_PER_S
+            self._autopilot_base_s = self._autopilot_now_s(self.episode)
             self.episode.close()
+        self._finished_wall = None
         world = build_world(world_name, seed)
         self.episode = Episode(world, self.cfg.sim, speed_m_s=speed,
                                hfov_deg=self.cfg.sectors.hfov_deg)
@@ -176,6 +179,9 @@ class SimService(Service):
         self._handle_controls()
         ep = self.episode
         if ep is None or ep.outcome:
+            if self.autopilot is not None and ep is not None:
+                # a real autopilot heartbeats on between flights: the bridge keeps its link
+                self.autopilot.step(self._autopilot_now_s(ep), ep.quad)
             self.shutdown.wait(IDLE_WAIT_S)
             return
         if self.autopilot is not None:
@@ -250,7 +256,7 @@ class SimService(Service):
         ep.stamp_offset_ns = self._wall_offset_ns + clock_step_ns()
         ap.model.refuse_flight_mode = any(kind == "mode-refused" and ep.time_ns >= t_s * NS_PER_S
                                           for kind, t_s in ep.faults)
-        ap.step(self._autopilot_base_s + ep.time_ns / NS_PER_S, ep.quad)
+        ap.step(self._autopilot_now_s(ep), ep.quad)
         # render and cast only for someone: the sim must keep up with the wall clock here.
         # Its sensor stamps are sim time on the wall clock and the bridge stamps the state
         # on the wall clock: a sim that fell behind would send every frame "late", which
@@ -314,11 +320,18 @@ class SimService(Service):
         return cmd if cmd.stamp_ns > (ep.last_command.stamp_ns if ep.last_command else -1) \
             else None
 
+    def _autopilot_now_s(self, ep: Episode) -> float:
+        """The autopilot's clock: it runs on across episodes and between them (its
+        heartbeat, telemetry and setpoint-loss timers would stall otherwise)."""
+        idle = time.monotonic() - self._finished_wall if self._finished_wall else 0.0
+        return self._autopilot_base_s + ep.time_ns / NS_PER_S + idle
+
     def _finish(self) -> None:
         ep = self.episode
         assert ep is not None
         result = ep.result()
         self.result_out.put(result)
+        self._finished_wall = time.monotonic()
         self.episodes_done += 1
         rtf = _rtf(ep.time_ns, self._wall0)
         self.log.info("episode over: %s in %.1f s (path ratio %.2f, min clearance %.2f m, "

@@ -1,6 +1,7 @@
 """Episode after episode with the sim playing the autopilot over MAVLink (foam up
 --autopilot): the autopilot's clock runs on across resets (found by the soak: the second
-episode's heartbeats and telemetry stalled for as long as the first had lasted)."""
+episode's heartbeats and telemetry stalled for as long as the first had lasted), and
+between episodes it heartbeats on (found by the next soak: idle for 5 s, the bridge lost it)."""
 
 from __future__ import annotations
 
@@ -28,13 +29,16 @@ def test_a_second_episode_over_mavlink_flies_too(tmp_path):
                            str(tmp_path), "--log-level", "WARNING"],
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     results: list[m.EpisodeResult] = []
+    links: list[str] = []
     try:
         time.sleep(3.0)
         with Bus.open(load_config(None, [f"zenoh.connect={endpoint}"]), "t") as bus:
             bus.subscribe(SimKeys.episode_result, m.EpisodeResult,
                           lambda r, t: results.append(r))
             control = bus.publisher(SimKeys.episode_control, lossless=True)
+            bus.subscribe(bus.keys.link, m.LinkStatus, lambda s, t: links.append(s.reason))
             assert wait_for(lambda: len(results) >= 1, 90)
+            time.sleep(6.0)  # idle longer than the bridge waits for a heartbeat (5 s)
             control.put(m.EpisodeControl(time.time_ns(), 2, "reset", "pole", 1, 4.5, 2.0))
             assert wait_for(lambda: len(results) >= 2, 90)
     finally:
@@ -42,3 +46,4 @@ def test_a_second_episode_over_mavlink_flies_too(tmp_path):
         up.wait(30)
     assert [r.outcome for r in results[:2]] == ["success", "success"]
     assert results[1].world_seed == 1 and results[1].time_s < 20
+    assert "autopilot heartbeat lost" not in links
