@@ -99,6 +99,8 @@ def end_to_end(endpoint: str, seconds: float, record_to: str | None = None,
     k = bus.keys
     image_sent: dict[int, float] = {}
     e2e: list[float] = []
+    camera_leg: list[float] = []
+    planner_leg: list[float] = []
     ages: list[float] = []
     lock = threading.Lock()
     pending = []
@@ -110,8 +112,18 @@ def end_to_end(endpoint: str, seconds: float, record_to: str | None = None,
                 if c.source_stamp_ns >= stamp:
                     e2e.append((arrived - stamp) / 1e6)
                     pending.remove(stamp)
+                    if stamp in occupancy_at:  # the two legs: camera, then planner
+                        camera_leg.append((occupancy_at[stamp] - stamp) / 1e6)
+                        planner_leg.append((arrived - occupancy_at[stamp]) / 1e6)
+
+    occupancy_at: dict[int, int] = {}  # image stamp -> its camera occupancy's arrival here
+
+    def on_occupancy(o: m.SectorOccupancy, arrived: int) -> None:
+        with lock:
+            occupancy_at.setdefault(o.stamp_ns, arrived)
 
     bus.subscribe(k.command, m.VelocityCommand, on_command)
+    bus.subscribe(k.camera_occupancy, m.SectorOccupancy, on_occupancy)
     pubs = {key: bus.publisher(key) for key in (k.image, k.scan, k.state, k.goal)}
     time.sleep(3.0)  # the services start and their routes form
     rng = np.random.default_rng(0)
@@ -152,6 +164,10 @@ def end_to_end(endpoint: str, seconds: float, record_to: str | None = None,
         p.wait(10)
     return {"e2e_ms_p50": percentile(e2e, 50), "e2e_ms_p99": percentile(e2e, 99),
             "e2e_samples": len(e2e), "images_sent": len(image_sent),
+            # image stamp -> its occupancy here (hop in, decode, perception, encode, hop
+            # out); that occupancy here -> the command (planner hop in, decision, hop out)
+            "camera_leg_ms_p50": percentile(camera_leg, 50),
+            "planner_leg_ms_p50": percentile(planner_leg, 50),
             "command_age_ms_max": round(max(ages), 3) if ages else float("nan")}
 
 

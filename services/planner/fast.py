@@ -76,8 +76,10 @@ COMMIT_S = 0.3  # a candidate is flown this long before its stop is checked: 3 d
 #                 to a course it cannot leave
 SAMPLE_DT_S = 0.06  # commit sampling (0.6 m at 10 m/s, less than the safety margin * 2)
 BRAKE_SAMPLES = 20  # along the stop (0.45 m apart from 10 m/s, finer when slower)
-MIN_GAP_M = 0.05  # never plan closer than this to a return, margin or not
 GRID_RES_M = 0.2  # distance field cell
+MIN_GAP_M = 0.05  # never plan closer than this to a return, margin or not
+WAY_OUT_RANGE_M = 3.0  # nearer than that: the returns this near are checked one by one
+WAY_OUT_GAIN_M = 0.05  # ... and the way out must end this much further from them
 GRID_HALF_M = 24.0  # the field covers +-24 m around the scan's origin
 LOOK_STEP_M = 0.4  # look-ahead ray march step
 LOOK_MAX_M = 22.0
@@ -447,8 +449,26 @@ class FastPlanner:
         # was a ratchet: a vehicle dithering in a pocket crept onto a trunk)
         need = min(self.radius + cfg.safety_margin_m, max(self.radius + MIN_GAP_M, d_now))
         ok = clear >= need
+        if not ok.any() and d_now < self.radius + MIN_GAP_M:
+            # nearer than any plan allows: nothing met ``need`` and the vehicle braked for
+            # the rest of the flight (a 60 s timeout 1 cm from a trunk in the soak)
+            ok = self._way_out(pos, traj, v_cmd)
         ok[ok] = self._seen_by_a_scan(traj[ok], pos, yaw)
         return clear, ok
+
+    def _way_out(self, pos: np.ndarray, traj: np.ndarray, v_cmd: np.ndarray) -> np.ndarray:
+        """Per candidate, for a vehicle nearer a return than any plan allows: at a crawl,
+        never nearer to any return than now, and ending further away. Measured to the
+        returns themselves: at this range the field's 0.2 m cells cannot tell a move
+        along a trunk from one into it."""
+        pts = np.concatenate([s[1] for s in self._scans]) if self._scans else np.zeros((0, 2))
+        pts = pts[np.hypot(*(pts - pos).T) < WAY_OUT_RANGE_M]
+        if not len(pts):
+            return np.zeros(len(traj), bool)
+        d0 = float(np.hypot(*(pts - pos).T).min())
+        d_traj = np.linalg.norm(traj[:, :, None, :] - pts[None, None], axis=-1).min(axis=2)
+        crawl = np.hypot(v_cmd[:, 0], v_cmd[:, 1]) <= CREEP_M_S + 1e-9
+        return crawl & (d_traj.min(axis=1) >= d0 - 1e-3) & (d_traj[:, -1] >= d0 + WAY_OUT_GAIN_M)
 
     def _probe_clear(self, field: DistanceField, pos: np.ndarray, course: float) -> bool:
         s = np.linspace(0.0, PROBE_CLEAR_M, 8)

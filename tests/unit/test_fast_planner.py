@@ -199,6 +199,18 @@ def test_a_scan_is_placed_where_it_was_taken():
     assert float(field.at(np.array([[5.8, 0.0]]))[0]) > 0.3
 
 
+def test_a_vehicle_that_came_within_a_few_centimetres_of_a_trunk_can_leave():
+    # GIVEN the vehicle at rest 2 cm outside its collision radius from a trunk on the
+    # goal's line (a gust, a late scan)
+    p = planner()
+    trunk = (0.62, 0.0, 0.3)
+    out = fly(p, [trunk])
+    # THEN it does not brake for ever: it moves, and not closer to the trunk
+    assert out.command.speed_m_s > 0.05
+    step = 0.1 * np.array([math.cos(out.command.course_rad), math.sin(out.command.course_rad)])
+    assert math.hypot(*(step - np.array(trunk[:2]))) > math.hypot(*trunk[:2])
+
+
 def test_after_the_wall_clock_steps_back_the_new_scans_count_and_the_old_are_forgotten():
     # GIVEN a second of open scans, then the host's clock steps 5 s back (NTP) and the next
     # scan, stamped 5 s "earlier", shows a trunk 4 m ahead
