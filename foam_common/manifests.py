@@ -21,6 +21,7 @@ COMMON_ENVIRONMENT = (
     ("FOAM_CONFIG", "the TOML configuration file"),
     ("FOAM_VEHICLE_ID", "the vehicle's key namespace (foam/<id>/...)"),
     ("FOAM_ZENOH_MODE, FOAM_ZENOH_CONNECT, ...", "the session ([zenoh] settings)"),
+    ("FOAM_FAULT_CLOCK_OFFSET_FILE", "tests only: a file whose seconds step the wall clock"),
 )
 
 
