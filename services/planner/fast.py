@@ -299,10 +299,11 @@ class FastPlanner:
         """Remember each new profile (the lidar's scan, the metric camera's view) and
         rebuild the field over the returns of every sensor's remembered profiles: a place
         either sensor sees an obstacle at is an obstacle."""
-        now_ns = self._poses[-1][0] if self._poses else None
+        newest_pose_ns = self._poses[-1][0] if self._poses else None
         new = [p for p in profiles if p.polar_range_m is not None and
-               self._last_stamp.get(p.source) != p.stamp_ns and
-               (now_ns is None or p.stamp_ns <= now_ns + FUTURE_TOLERANCE_S * 1e9)]
+               self._last_stamp.get(p.source) != p.stamp_ns and  # and not from before a
+               (newest_pose_ns is None or  # backward step of the clock
+                p.stamp_ns <= newest_pose_ns + FUTURE_TOLERANCE_S * 1e9)]
         if not new:
             return
         for p in new:
@@ -461,14 +462,16 @@ class FastPlanner:
         never nearer to any return than now, and ending further away. Measured to the
         returns themselves: at this range the field's 0.2 m cells cannot tell a move
         along a trunk from one into it."""
+        ok = np.zeros(len(traj), bool)
         pts = np.concatenate([s[1] for s in self._scans]) if self._scans else np.zeros((0, 2))
         pts = pts[np.hypot(*(pts - pos).T) < WAY_OUT_RANGE_M]
-        if not len(pts):
-            return np.zeros(len(traj), bool)
+        crawl = np.flatnonzero(np.hypot(v_cmd[:, 0], v_cmd[:, 1]) <= CREEP_M_S + 1e-9)
+        if not len(pts) or not len(crawl):
+            return ok
         d0 = float(np.hypot(*(pts - pos).T).min())
-        d_traj = np.linalg.norm(traj[:, :, None, :] - pts[None, None], axis=-1).min(axis=2)
-        crawl = np.hypot(v_cmd[:, 0], v_cmd[:, 1]) <= CREEP_M_S + 1e-9
-        return crawl & (d_traj.min(axis=1) >= d0 - 1e-3) & (d_traj[:, -1] >= d0 + WAY_OUT_GAIN_M)
+        d_traj = np.linalg.norm(traj[crawl, :, None, :] - pts[None, None], axis=-1).min(axis=2)
+        ok[crawl] = (d_traj.min(axis=1) >= d0 - 1e-3) & (d_traj[:, -1] >= d0 + WAY_OUT_GAIN_M)
+        return ok
 
     def _probe_clear(self, field: DistanceField, pos: np.ndarray, course: float) -> bool:
         s = np.linspace(0.0, PROBE_CLEAR_M, 8)
