@@ -226,7 +226,7 @@ class Scene:
             self.cid = pb.connect(pb.DIRECT)
         # pybullet caches every OBJ it loads in a process-wide table keyed by path and
         # never frees it; each scene writes its meshes to new paths, so the cache only
-        # grew (1.6 MB a scene, benchmarks/sim_memory.py) and never hit
+        # grew (2.3 MB a scene: benchmarks/sim_memory.py --scenes) and never hit
         pb.setPhysicsEngineParameter(enableFileCaching=0, physicsClientId=self.cid)
         self.world = world
         self.renderer = pb.ER_TINY_RENDERER

@@ -59,7 +59,7 @@ from foam_common.messages import (
     VehicleState,
     VelocityCommand,
 )
-from foam_common.runtime import is_stale
+from foam_common.runtime import FUTURE_TOLERANCE_S, NS_PER_S, is_stale
 from foam_common.sectors import centre_bearings_rad, median_index, sector_of_bearing, wrap_angle
 from services.planner.fast import FastPlanner
 
@@ -223,6 +223,8 @@ class PlannerCore:
         self._escape_since_ns = 0
         self._escape_entry_dist = math.inf
         self._bendyruler = baselines.BendyRuler()
+        self._newest_state_ns: int | None = None
+        self.clock_steps_back = 0
 
     # ------------------------------------------------------------ mission
 
@@ -234,10 +236,16 @@ class PlannerCore:
             self._start = np.array(state.position_enu_m[:2])
         else:
             self._start = np.array(goal.position_enu_m[:2])
+        self._failsafe_sent = False
+        self._forget_memory()
+
+    def _forget_memory(self) -> None:
+        """What the planner remembers between decisions: the last course, the progress and
+        blocked timers, the fast planner's poses and scans."""
         self._prev_course = None
         self._progress.clear()
         self._escape_side = 0
-        self._failsafe_sent = False
+        self._blocked_since_ns = None
         self.fast.reset()
         self._bendyruler = baselines.BendyRuler()
 
@@ -249,6 +257,16 @@ class PlannerCore:
         self._seq += 1
         if self.goal is None:
             return self._output(now_ns, None, "idle", "none", "no goal", now_ns)
+        if state is not None:
+            if self._newest_state_ns is not None and \
+                    state.stamp_ns < self._newest_state_ns - FUTURE_TOLERANCE_S * NS_PER_S:
+                # the wall clock stepped back (NTP): every remembered stamp is now in the
+                # future of each new one and would outlive it (the fast planner pruned the
+                # new scans as the oldest, its field froze: a collision in
+                # benchmarks/reliability.py faults). Forget; the sensors refill it in a scan.
+                self.clock_steps_back += 1
+                self._forget_memory()
+            self._newest_state_ns = state.stamp_ns
         if state is None or is_stale(state.stamp_ns, now_ns, cfg.state_timeout_s):
             return self._failsafe(now_ns, "vehicle state stale")
         camera = self._usable(camera, now_ns, cfg.camera_timeout_s, cfg.w_camera)

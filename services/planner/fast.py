@@ -254,7 +254,6 @@ class FastPlanner:
         fine = np.arange(-FINE_SPAN_RAD, FINE_SPAN_RAD + 1e-9, FINE_STEP_RAD)
         coarse = np.arange(FINE_SPAN_RAD + COARSE_STEP_RAD, math.pi + 1e-9, COARSE_STEP_RAD)
         self.course_offsets = np.concatenate([fine, coarse, -coarse])  # from the desired
-        self.clock_steps_back = 0
         self.reset()
 
     def reset(self) -> None:
@@ -276,13 +275,6 @@ class FastPlanner:
     # ------------------------------------------------------------ inputs
 
     def note_state(self, state: VehicleState) -> None:
-        if self._poses and state.stamp_ns < self._poses[-1][0] - FUTURE_TOLERANCE_S * 1e9:
-            # the wall clock stepped back (NTP): the memory's stamps are now in the future
-            # of every new one and would outlive them (the new scans were pruned as the
-            # oldest, the field froze: a collision in benchmarks/reliability.py). Forget it;
-            # the sensors refill it within a scan.
-            self.clock_steps_back += 1
-            self.reset()
         self._poses.append((state.stamp_ns, *state.position_enu_m[:2], state.yaw_rad))
         while self._poses and state.stamp_ns - self._poses[0][0] > STATE_HISTORY_S * 1e9:
             self._poses.popleft()
@@ -464,11 +456,12 @@ class FastPlanner:
         along a trunk from one into it."""
         ok = np.zeros(len(traj), bool)
         pts = np.concatenate([s[1] for s in self._scans]) if self._scans else np.zeros((0, 2))
-        pts = pts[np.hypot(*(pts - pos).T) < WAY_OUT_RANGE_M]
+        d_pts = np.hypot(*(pts - pos).T)
+        pts = pts[d_pts < WAY_OUT_RANGE_M]
         crawl = np.flatnonzero(np.hypot(v_cmd[:, 0], v_cmd[:, 1]) <= CREEP_M_S + 1e-9)
         if not len(pts) or not len(crawl):
             return ok
-        d0 = float(np.hypot(*(pts - pos).T).min())
+        d0 = float(d_pts.min())
         d_traj = np.linalg.norm(traj[crawl, :, None, :] - pts[None, None], axis=-1).min(axis=2)
         ok[crawl] = (d_traj.min(axis=1) >= d0 - 1e-3) & (d_traj[:, -1] >= d0 + WAY_OUT_GAIN_M)
         return ok

@@ -223,7 +223,7 @@ def test_after_the_wall_clock_steps_back_the_new_scans_count_and_the_old_are_for
                                                                         stamp=back))
     # THEN the step is noticed, the field holds the new trunk and the vehicle keeps clear
     # (before: the new scan was pruned as the oldest and the field stayed open for 5 s)
-    assert p.fast.clock_steps_back == 1
+    assert p.clock_steps_back == 1
     assert float(p.fast._field.at(np.array([[3.8, 0.0]]))[0]) < 0.3
     assert abs(out.command.course_rad) > math.radians(5) or out.command.speed_m_s < 4.0
 

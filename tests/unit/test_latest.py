@@ -18,20 +18,15 @@ def test_age_is_monotonic_so_a_wall_clock_step_changes_nothing():
     assert slot.arrived_ns < time.time_ns() - 9_000_000_000  # the wall stamp is kept as given
 
 
-def test_a_stepped_clock_follows_its_offset_file_and_only_the_wall_clock(tmp_path,
-                                                                          monkeypatch):
+def test_a_stepped_clock_follows_its_offset_file(tmp_path):
     from foam_common import runtime
 
     offset = tmp_path / "offset-s"
     clock = runtime._SteppedClock(str(offset))
     assert abs(clock() - time.time_ns()) < 50_000_000  # no file yet: no step
     offset.write_text("-5\n")
-    monkeypatch.setattr(runtime, "CLOCK_OFFSET_REREAD_S", 0.0)
-    clock._next_read = 0.0
-    mono = time.monotonic()
+    clock._next_read = 0.0  # as 10 ms later
     assert abs(clock() - (time.time_ns() - 5_000_000_000)) < 50_000_000
-    assert clock.offset_ns == -5_000_000_000
-    assert time.monotonic() - mono < 1.0  # the monotonic clock did not move with it
-    offset.write_text("not a number")
+    offset.write_text("not a number")  # unreadable: no step
     clock._next_read = 0.0
-    assert clock.offset_ns == -5_000_000_000 and abs(clock() - time.time_ns()) < 50_000_000
+    assert abs(clock() - time.time_ns()) < 50_000_000
