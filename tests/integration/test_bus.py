@@ -35,7 +35,7 @@ def test_typed_messages_cross_between_two_sessions(router_endpoint):
         time.sleep(0.3)
         scan = m.LidarScan(5, 1, -math.pi, 0.1, 40.0, np.arange(10, dtype=np.float32))
         a.publisher(a.keys.scan).put(scan)
-        pub = a.publisher(a.keys.state)
+        pub = a.publisher(a.keys.state, lossless=True)  # a live stream may drop one under load
         for i in range(5):
             pub.put(m.VehicleState(i, i, (float(i), 0.0, 2.0), (0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
                                    0.0, True, "OFFBOARD"))
