@@ -1,16 +1,21 @@
 """Where a sim camera frame and a lidar turn go: the figures behind docs/performance.md.
 
-    python benchmarks/render_cost.py [--json PATH]
+    python benchmarks/render_cost.py [--json PATH] [--world forest]
 
-On forest seed 0 at 320x240 with TinyRenderer: a bare ``getCameraImage`` of the whole
-scene, of the ground alone and of the obstacles alone (the others hidden by alpha 0, which
-the renderer skips), and of an empty scene; and ``rayTestBatch`` over 920 horizontal beams
-with 1, 2 and all threads. Medians of 30.
+At 320x240 with TinyRenderer, over 40 poses along a weave through the world (seed 0):
+the camera frame as it is drawn now (the ground by ``GroundPlane``, the collision shapes
+hidden, the meshes out of view culled) and, side by side on the same poses, as it was
+drawn before (TinyRenderer drawing the ground and every collision shape under its
+textured mesh, nothing culled), with the ratio; then the parts of a bare
+``getCameraImage`` now (whole, looking at the sky: the per-triangle cost alone, an empty
+scene) and ``rayTestBatch`` over 920 horizontal beams with 1, 2 and all threads.
+Medians over the poses (and 30 repetitions for the bare calls).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 import numpy as np
@@ -31,39 +36,66 @@ def median_ms(fn, n: int = 30) -> float:
     return round(float(np.median(ts)) * 1e3, 2)
 
 
+class Pose:
+    """What Camera.render reads of a vehicle."""
+
+    def __init__(self, p, x: float, y: float, yaw: float, pitch: float) -> None:
+        self.p, self.pos = p, np.array([x, y, 2.0])
+        quat = pb.getQuaternionFromEuler([0.0, pitch, yaw])
+        self.R = np.array(pb.getMatrixFromQuaternion(quat)).reshape(3, 3)
+
+
+def frames_ms(ep: Episode, poses: list[Pose]) -> float:
+    ts = []
+    for q in poses:
+        t = time.perf_counter()
+        ep.camera.render(q)
+        ts.append(time.perf_counter() - t)
+    return round(float(np.median(ts)) * 1e3, 2)
+
+
+def draw_as_before(ep: Episode) -> None:
+    """Every visual shown, the ground drawn by TinyRenderer, nothing culled."""
+    scene, cid = ep.scene, ep.scene.cid
+    for body in [*scene.obstacle_ids, scene.ground_id]:
+        pb.changeVisualShape(body, -1, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
+    for k, (body, _, _) in enumerate(scene._cullable):
+        pb.changeVisualShape(body, -1, rgbaColor=list(scene._cull_rgba[k]), physicsClientId=cid)
+    scene.cull_to_view = lambda *args: None  # type: ignore[method-assign]
+    ep.camera.ground = None
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--json")
+    p.add_argument("--world", default="forest")
     args = p.parse_args()
     cfg = load_config(overrides=["sim.camera_resolution=320x240", "sim.renderer=tiny"],
                       env={}).sim
-    ep = Episode(build_world("forest", 0), cfg)
+    ep = Episode(build_world(args.world, 0), cfg)
     cid, proj = ep.scene.cid, ep.camera.proj
-    view = pb.computeViewMatrix([0, 0, 2], [1, 0, 2], [0, 0, 1], physicsClientId=cid)
+    poses = [Pose(ep.quad.p, 1.2 * k, 3 * math.sin(k / 6), 0.4 * math.sin(k / 5),
+                  0.1 * math.sin(k / 3)) for k in range(40)]
+    out: dict = {"world": args.world, "camera_frame_ms_now": frames_ms(ep, poses)}
 
-    def frame() -> None:
-        pb.getCameraImage(320, 240, view, proj, renderer=pb.ER_TINY_RENDERER,
-                          flags=pb.ER_NO_SEGMENTATION_MASK, shadow=0, physicsClientId=cid)
+    def bare(target: list[float], up: list[float]) -> float:
+        view = pb.computeViewMatrix([0, 0, 2], target, up, physicsClientId=cid)
+        return median_ms(lambda: pb.getCameraImage(
+            320, 240, view, proj, renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_NO_SEGMENTATION_MASK, shadow=0, physicsClientId=cid))
 
-    bodies = [pb.getBodyUniqueId(i, physicsClientId=cid)
-              for i in range(pb.getNumBodies(physicsClientId=cid))]
-    ground = ep.scene.ground_id
-
-    def show(which) -> None:
-        for b in bodies:
-            pb.changeVisualShape(b, -1, rgbaColor=[1, 1, 1, 1 if which(b) else 0],
-                                 physicsClientId=cid)
-
-    out = {"render_ms_whole": median_ms(frame)}
-    show(lambda b: b == ground)
-    out["render_ms_ground_only"] = median_ms(frame)
-    show(lambda b: b != ground)
-    out["render_ms_obstacles_only"] = median_ms(frame)
-    show(lambda b: False)
-    out["render_ms_empty"] = median_ms(frame)
-    out["camera_render_ms_with_postprocessing"] = None
-    show(lambda b: True)
-    out["camera_render_ms_with_postprocessing"] = median_ms(lambda: ep.camera.render(ep.quad))
+    ep.scene.cull_to_view(np.array([0, 0, 2.0]), np.eye(3), ep.camera.hfov, ep.camera.vfov, 80.0)
+    out["render_ms_bare_now"] = bare([1, 0, 2], [0, 0, 1])
+    draw_as_before(ep)
+    out["camera_frame_ms_as_before"] = frames_ms(ep, poses)
+    out["camera_frame_ratio_now_to_before"] = round(
+        out["camera_frame_ms_now"] / out["camera_frame_ms_as_before"], 3)
+    out["render_ms_bare_before"] = bare([1, 0, 2], [0, 0, 1])
+    out["render_ms_bare_before_sky_only"] = bare([0, 0, 100], [1, 0, 0])  # triangles, no pixels
+    for body in range(pb.getNumBodies(physicsClientId=cid)):
+        pb.changeVisualShape(pb.getBodyUniqueId(body, physicsClientId=cid), -1,
+                             rgbaColor=[1, 1, 1, 0], physicsClientId=cid)
+    out["render_ms_empty"] = bare([1, 0, 2], [0, 0, 1])
     a = np.linspace(0, 2 * np.pi, 920, endpoint=False)
     frm = np.tile([0.0, 0.0, 2.0], (920, 1))
     to = (frm + 40 * np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], 1)).tolist()

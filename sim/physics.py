@@ -115,11 +115,12 @@ def _texture_image(kind: str, rng: np.random.Generator, size: int = 256) -> np.n
 # ---------------------------------------------------------------- the scene
 
 
-def _cylinder_mesh(radius: float, height: float, segments: int = 16
+def _cylinder_mesh(radius: float, height: float, segments: int = 16, caps: bool = False
                    ) -> tuple[list, list, list, list]:
-    """A capless vertical cylinder centred on the origin, in textured cells.
+    """A vertical cylinder centred on the origin, in textured cells.
 
-    Rings every ``CELL_M`` up the trunk; around it, the texture repeats four times.
+    Rings every ``CELL_M`` up the trunk; around it, the texture repeats four times. With
+    ``caps`` its ends are closed by discs (a limb's ends show; a trunk's never do).
     """
     verts, uvs, normals, idx = [], [], [], []
     radius = radius / math.cos(math.pi / segments) + VISUAL_OUTSET_M  # circumscribed
@@ -138,7 +139,28 @@ def _cylinder_mesh(radius: float, height: float, segments: int = 16
                     normals.append([math.cos(a), math.sin(a), 0.0])
             # vertices: 0 (a0, z0), 1 (a0, z1), 2 (a1, z0), 3 (a1, z1); outward-facing
             idx += [base, base + 2, base + 1, base + 1, base + 2, base + 3]
+    for z, nz in ((-height / 2, -1.0), (height / 2, 1.0)) if caps else ():
+        centre = len(verts)
+        verts.append([0.0, 0.0, z])
+        uvs.append([0.5, 0.5])
+        normals.append([0.0, 0.0, nz])
+        for k in range(segments):
+            a = 2 * math.pi * k / segments
+            verts.append([radius * math.cos(a), radius * math.sin(a), z])
+            uvs.append([0.5 + 0.5 * math.cos(a), 0.5 + 0.5 * math.sin(a)])
+            normals.append([0.0, 0.0, nz])
+        for k in range(segments):
+            a, b = centre + 1 + k, centre + 1 + (k + 1) % segments
+            idx += [centre, a, b] if nz > 0 else [centre, b, a]  # facing out
     return verts, idx, uvs, normals
+
+
+GROUND_TILE_M = 8.0  # the ground's texture repeats every this many metres
+CHUNK_M = 10.0  # obstacle visuals are merged per texture and square of ground this size
+
+
+def _chunk(x_m: float, y_m: float) -> tuple[int, int]:
+    return math.floor(x_m / CHUNK_M), math.floor(y_m / CHUNK_M)
 
 
 CELL_M = 2.0  # surfaces are split into cells this size, each carrying the whole texture
@@ -237,11 +259,41 @@ class Scene:
         rng = np.random.default_rng(world.seed + 7)
         self._tex_dir = tempfile.TemporaryDirectory(prefix="foam-tex-")
         self._textures: dict[str, int] = {}
+        self._texture_rgb: dict[str, np.ndarray] = {}
         self.textureless = textureless
         self.obstacle_ids: dict[int, str] = {}
         self.lidar_transparent: set[int] = set()  # bodies the lidar's beams pass through
+        # (body, bounding-sphere centre, radius): what cull_to_view may hide
+        self._cullable: list[tuple[int, np.ndarray, float]] = []
         self._build_ground(rng)
         self._build_obstacles(rng)
+        self._cull_centres = np.array([c for _, c, _ in self._cullable]).reshape(-1, 3)
+        self._cull_radii = np.array([r for _, _, r in self._cullable])
+        self._cull_rgba = [pb.getVisualShapeData(b, physicsClientId=self.cid)[0][7]
+                           for b, _, _ in self._cullable]
+        self._cull_shown = np.ones(len(self._cullable), bool)
+
+    def cull_to_view(self, eye: np.ndarray, rot: np.ndarray, hfov_rad: float,
+                     vfov_rad: float, far_m: float) -> None:
+        """Hide (alpha 0, which TinyRenderer skips) the obstacle meshes whose bounding
+        sphere lies wholly outside the camera's frustum, show the others: the same
+        pixels, without the triangles that cannot reach the image. ``rot``'s columns are
+        the camera's forward, left and up axes in the world."""
+        if self.renderer != pb.ER_TINY_RENDERER or not self._cullable:
+            return  # OpenGL draws alpha 0 too: nothing to gain there
+        c = (self._cull_centres - eye) @ rot  # centres in camera axes
+        sh, ch = math.sin(hfov_rad / 2), math.cos(hfov_rad / 2)
+        sv, cv = math.sin(vfov_rad / 2), math.cos(vfov_rad / 2)
+        # signed distances to the four side planes (inward normals), the near and far
+        dist = np.stack([sh * c[:, 0] - ch * c[:, 1], sh * c[:, 0] + ch * c[:, 1],
+                         sv * c[:, 0] - cv * c[:, 2], sv * c[:, 0] + cv * c[:, 2],
+                         c[:, 0], far_m - c[:, 0]], axis=1)
+        shown = (dist >= -self._cull_radii[:, None]).all(axis=1)
+        for k in np.flatnonzero(shown != self._cull_shown):
+            rgba = [*self._cull_rgba[k][:3], self._cull_rgba[k][3] if shown[k] else 0.0]
+            pb.changeVisualShape(self._cullable[k][0], -1, rgbaColor=rgba,
+                                 physicsClientId=self.cid)
+        self._cull_shown = shown
 
     def _try_egl(self) -> None:
         loader = pkgutil.get_loader("eglRenderer")
@@ -263,7 +315,8 @@ class Scene:
     def _texture(self, kind: str, rng: np.random.Generator) -> int:
         if kind not in self._textures:
             path = Path(self._tex_dir.name) / f"{kind}.png"
-            cv2.imwrite(str(path), cv2.cvtColor(_texture_image(kind, rng), cv2.COLOR_RGB2BGR))
+            self._texture_rgb[kind] = _texture_image(kind, rng)
+            cv2.imwrite(str(path), cv2.cvtColor(self._texture_rgb[kind], cv2.COLOR_RGB2BGR))
             self._textures[kind] = pb.loadTexture(str(path), physicsClientId=self.cid)
         return self._textures[kind]
 
@@ -281,7 +334,7 @@ class Scene:
         x0, y0, x1, y1 = self.world.bounds_m
         half = max(abs(x0), abs(x1), abs(y0), abs(y1)) + 60.0
         # a grid of tiles, each carrying the whole texture once (UVs are clamped)
-        tile = 8.0
+        tile = GROUND_TILE_M
         n = math.ceil(2 * half / tile)
         verts, idx, uvs = [], [], []
         for i in range(n):
@@ -295,34 +348,53 @@ class Scene:
                          [[0, 0, 1]] * len(verts))
         vis = pb.createVisualShape(pb.GEOM_MESH, fileName=obj, physicsClientId=cid)
         self.ground_id = pb.createMultiBody(0, col, vis, physicsClientId=cid)
-        self._finish_visual(self.ground_id, "ground", [0.35, 0.5, 0.3, 1], rng)
+        rgba = [0.35, 0.5, 0.3, 1]
+        self._finish_visual(self.ground_id, "ground", rgba, rng)
+        # what the camera draws itself (GroundPlane) when TinyRenderer would draw the ground
+        self.ground_origin_m = -half
+        self.ground_rgb = self._texture_rgb.get("ground", np.full(
+            (1, 1, 3), np.round(np.array(rgba[:3]) * 255), np.uint8))
+        self.ground_drawn_by_camera = self.renderer == pb.ER_TINY_RENDERER
+        if self.ground_drawn_by_camera:
+            pb.changeVisualShape(self.ground_id, -1, rgbaColor=[0, 0, 0, 0], physicsClientId=cid)
 
     def _build_obstacles(self, rng: np.random.Generator) -> None:
-        """Collision bodies one per obstacle; visuals merged into one mesh per texture.
+        """Collision bodies one per obstacle; visuals merged into one mesh per texture and
+        ``CHUNK_M`` square of ground.
 
         The renderers pay a fixed cost per visual body and frame (about 0.1 ms each with
-        EGL), so a forest of 200 trunks drawn as one mesh renders several times faster.
+        EGL), so a forest of 200 trunks drawn as a few meshes renders several times faster;
+        TinyRenderer also pays for every triangle it is given, seen or not (a forest's trunks
+        cost 5.7 ms a frame looking at the sky), so the chunks out of view are not given
+        (:meth:`cull_to_view`).
         """
         cid = self.cid
-        meshes: dict[str, tuple[list, list, list, list]] = {}
+        meshes: dict[tuple[tuple[int, int], str], tuple[list, list, list, list]] = {}
 
-        def add(texture: str, v: list, i: list, uv: list, n: list) -> None:
-            mv, mi, muv, mn = meshes.setdefault(texture, ([], [], [], []))
+        def add(key: tuple[tuple[int, int], str], v: list, i: list, uv: list, n: list
+                ) -> None:
+            mv, mi, muv, mn = meshes.setdefault(key, ([], [], [], []))
             base = len(mv)
             mv += v
             mi += [base + k for k in i]
             muv += uv
             mn += n
 
+        def unseen(body: int) -> None:
+            # pybullet draws a body without a visual shape as its collision shape: a
+            # second trunk inside the textured one, a quarter of a frame's cost, no pixel
+            pb.changeVisualShape(body, -1, rgbaColor=[0, 0, 0, 0], physicsClientId=cid)
+
         for k, c in enumerate(self.world.cylinders):
             col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=c.radius_m,
                                           height=c.height_m, physicsClientId=cid)
             body = pb.createMultiBody(0, col, -1, [c.x_m, c.y_m, c.height_m / 2],
                                       physicsClientId=cid)
+            unseen(body)
             self.obstacle_ids[body] = f"cylinder {k}"
             v, i, uv, n = _cylinder_mesh(c.radius_m, c.height_m)
-            add(c.texture, [[x + c.x_m, y + c.y_m, z + c.height_m / 2] for x, y, z in v],
-                i, uv, n)
+            add((_chunk(c.x_m, c.y_m), c.texture),
+                [[x + c.x_m, y + c.y_m, z + c.height_m / 2] for x, y, z in v], i, uv, n)
         for k, limb in enumerate(self.world.limbs):
             # pybullet's cylinder runs along z: pitch it onto x, then yaw it
             q = pb.getQuaternionFromEuler([0, math.pi / 2, limb.yaw_rad])
@@ -332,10 +404,12 @@ class Scene:
             col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=limb.radius_m,
                                           height=limb.length_m, physicsClientId=cid)
             body = pb.createMultiBody(0, col, -1, centre, q, physicsClientId=cid)
+            unseen(body)
             self.obstacle_ids[body] = f"limb {k}"
             rot = np.array(pb.getMatrixFromQuaternion(q)).reshape(3, 3)
-            v, i, uv, n = _cylinder_mesh(limb.radius_m, limb.length_m, segments=8)
-            add(limb.texture, [list(rot @ np.array(p) + centre) for p in v], i, uv,
+            v, i, uv, n = _cylinder_mesh(limb.radius_m, limb.length_m, segments=8, caps=True)
+            add((_chunk(limb.x_m, limb.y_m), limb.texture),
+                [list(rot @ np.array(p) + centre) for p in v], i, uv,
                 [list(rot @ np.array(x)) for x in n])
         for k, b in enumerate(self.world.boxes):
             half = [b.size_x_m / 2, b.size_y_m / 2, b.height_m / 2]
@@ -343,15 +417,21 @@ class Scene:
             q = pb.getQuaternionFromEuler([0, 0, b.yaw_rad])
             body = pb.createMultiBody(0, col, -1, [b.x_m, b.y_m, b.height_m / 2], q,
                                       physicsClientId=cid)
+            unseen(body)
             self.obstacle_ids[body] = f"box {k}"
             if b.lidar_transparent:
                 self.lidar_transparent.add(body)
-            add(b.texture, *_box_mesh(b))
-        for texture, (v, i, uv, n) in meshes.items():
-            obj = _write_obj(Path(self._tex_dir.name) / f"obstacles_{texture}.obj", v, i, uv, n)
+            add((_chunk(b.x_m, b.y_m), b.texture), *_box_mesh(b))
+        # in insertion order: each texture is still made (drawing on rng) at its first use
+        for (chunk, texture), (v, i, uv, n) in meshes.items():
+            name = f"obstacles_{texture}_{chunk[0]}_{chunk[1]}.obj"
+            obj = _write_obj(Path(self._tex_dir.name) / name, v, i, uv, n)
             vis = pb.createVisualShape(pb.GEOM_MESH, fileName=obj, physicsClientId=cid)
             body = pb.createMultiBody(0, -1, vis, [0, 0, 0], physicsClientId=cid)
             self._finish_visual(body, texture, [0.45, 0.35, 0.25, 1], rng)
+            pts = np.asarray(v)
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            self._cullable.append((body, (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2))
 
     def close(self) -> None:
         try:
@@ -367,6 +447,17 @@ class Scene:
 
 def _vee(m: np.ndarray) -> np.ndarray:
     return np.array([m[2, 1], m[0, 2], m[1, 0]])
+
+
+# np.cross and np.clip on 3-vectors and scalars cost more in argument handling than in
+# arithmetic: these do the same arithmetic in the same order, 240 times a sim second
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return float(min(max(x, lo), hi))
 
 
 class Quadcopter:
@@ -414,12 +505,12 @@ class Quadcopter:
         d_err = (err - self.prev_vel_error) / dt
         self.prev_vel_error = err
         a_xy = p.vel_p * err + p.vel_i * self.vel_integral + p.vel_d * np.clip(d_err, -20, 20)
-        vz_sp = float(np.clip(p.z_p * (sp.altitude_m - self.pos[2]) if sp.vz_enu_m_s is None
-                              else sp.vz_enu_m_s, -p.vz_max_m_s, p.vz_max_m_s))
+        vz_sp = _clip(p.z_p * (sp.altitude_m - self.pos[2]) if sp.vz_enu_m_s is None
+                      else sp.vz_enu_m_s, -p.vz_max_m_s, p.vz_max_m_s)
         a_z = p.vz_p * (vz_sp - self.vel[2])
         # thrust vector with the tilt and thrust limits (vertical has priority)
         f_max = p.thrust_to_weight * p.mass_kg * G
-        f_z = float(np.clip(p.mass_kg * (G + a_z), 0.1 * p.mass_kg * G, f_max))
+        f_z = _clip(p.mass_kg * (G + a_z), 0.1 * p.mass_kg * G, f_max)
         f_xy = p.mass_kg * a_xy
         lim = min(f_z * math.tan(p.tilt_max_rad), math.sqrt(max(f_max**2 - f_z**2, 0.0)))
         n = float(np.hypot(*f_xy))
@@ -428,13 +519,13 @@ class Quadcopter:
         f = np.array([f_xy[0], f_xy[1], f_z])
         # yaw setpoint moves at a bounded rate
         dyaw = (sp.yaw_enu_rad - self.yaw_sp + math.pi) % (2 * math.pi) - math.pi
-        self.yaw_sp += float(np.clip(dyaw, -p.yaw_rate_max_rad_s * dt, p.yaw_rate_max_rad_s * dt))
+        self.yaw_sp += _clip(dyaw, -p.yaw_rate_max_rad_s * dt, p.yaw_rate_max_rad_s * dt)
         # desired attitude: body z along f, heading yaw_sp
         zb = f / np.linalg.norm(f)
         xc = np.array([math.cos(self.yaw_sp), math.sin(self.yaw_sp), 0.0])
-        yb = np.cross(zb, xc)
+        yb = _cross(zb, xc)
         yb /= np.linalg.norm(yb)
-        xb = np.cross(yb, zb)
+        xb = _cross(yb, zb)
         r_des = np.stack([xb, yb, zb], axis=1)
         # geometric attitude control (Lee et al.) in the body frame
         r = self.R
@@ -442,8 +533,8 @@ class Quadcopter:
         omega_b = r.T @ self.omega_world
         wn = np.array([p.att_wn, p.att_wn, p.yaw_wn])
         kr, kw = wn**2, 2 * p.att_zeta * wn
-        tau_b = self.inertia * (-kr * e_r - kw * omega_b) + np.cross(omega_b,
-                                                                     self.inertia * omega_b)
+        tau_b = self.inertia * (-kr * e_r - kw * omega_b) + _cross(omega_b,
+                                                                   self.inertia * omega_b)
         # collective thrust along the current body z, with motor lag
         want = float(np.dot(f, r[:, 2]))
         alpha = dt / (p.motor_tau_s + dt)
@@ -451,7 +542,7 @@ class Quadcopter:
             want, tau_b = 0.0, np.zeros(3)
             self.vel_integral[:] = 0.0
             self.yaw_sp = self.yaw
-        self.thrust_n += alpha * (np.clip(want, 0.0, f_max) - self.thrust_n)
+        self.thrust_n += alpha * (_clip(want, 0.0, f_max) - self.thrust_n)
         force = r[:, 2] * self.thrust_n - p.drag_n_per_m_s * self.vel
         pb.applyExternalForce(self.body, -1, force.tolist(), self.pos.tolist(), pb.WORLD_FRAME,
                               physicsClientId=cid)
@@ -473,6 +564,61 @@ class Quadcopter:
 # ---------------------------------------------------------------- the sensors
 
 
+NEAR_M, FAR_M = 0.05, 80.0  # the camera's clipping planes
+# mostly ambient light: lit faces must not wash out to white (no corners there)
+LIGHT_DIRECTION = (0.4, 0.3, 1.0)
+LIGHT_AMBIENT, LIGHT_DIFFUSE = 0.5, 0.35
+
+
+class GroundPlane:
+    """The textured ground as the camera sees it, drawn exactly and cheaply.
+
+    TinyRenderer shades each ground pixel at about 0.2 us, half the image: 8 of a 320x240
+    frame's 20 ms. The ground is a plane tiled with one texture, so the image of it is one
+    homography of that texture (``cv2.warpPerspective``, wrapping) at 0.5 ms, lit as
+    TinyRenderer lights it (ambient + diffuse, its normal straight up), and its depth per
+    pixel is ``-eye_z / ray_z``. Unlike TinyRenderer it maps the texture perspective-
+    correctly (TinyRenderer shears it along each triangle's diagonal), as OpenGL does,
+    and it does not end 60 m beyond the world's bounds.
+    """
+
+    def __init__(self, scene: Scene, width: int, height: int, hfov_rad: float,
+                 vfov_rad: float) -> None:
+        self.w, self.h = width, height
+        self.tan_h, self.tan_v = math.tan(hfov_rad / 2), math.tan(vfov_rad / 2)
+        light = np.array(LIGHT_DIRECTION) / np.linalg.norm(LIGHT_DIRECTION)
+        lit = np.floor(scene.ground_rgb * (LIGHT_AMBIENT + LIGHT_DIFFUSE * light[2]))
+        self.texture = cv2.cvtColor(lit.astype(np.uint8), cv2.COLOR_RGB2GRAY)
+        self.origin_m, self.texels_per_m = scene.ground_origin_m, \
+            self.texture.shape[1] / GROUND_TILE_M
+        self.u = np.arange(width, dtype=np.float32)[None, :]
+        self.v = np.arange(height, dtype=np.float32)[:, None]
+
+    def paint(self, gray: np.ndarray, depth_m: np.ndarray, eye: np.ndarray,
+              rot: np.ndarray) -> np.ndarray:
+        """``gray`` with the ground drawn where it is nearer than ``depth_m`` (the rest of
+        the scene's depth along the optical axis, ``FAR_M`` where there is nothing)."""
+        fwd, left, up = rot[:, 0], rot[:, 1], rot[:, 2]
+        # the ray through pixel (u, v) is a @ (u, v, 1), its forward component 1
+        a = np.stack([-left * 2 * self.tan_h / self.w, -up * 2 * self.tan_v / self.h,
+                      fwd + left * self.tan_h * (1 - 1 / self.w)
+                      + up * self.tan_v * (1 - 1 / self.h)], axis=1)
+        ex, ey, ez = eye
+        # where the ray meets z = 0: x = (ex * dz - ez * dx) / dz; then in texels
+        k, o = self.texels_per_m, self.origin_m
+        hom = np.stack([(ex - o) * a[2] - ez * a[0], (ey - o) * a[2] - ez * a[1], a[2]]) * \
+            np.array([[k], [-k], [1.0]])
+        # row 0 of the texture is the tile's far edge in y (OBJ's v points up the image)
+        hom[1] += (self.texture.shape[0] - 1) * hom[2]
+        ground = cv2.warpPerspective(self.texture, hom, (self.w, self.h),
+                                     flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                     borderMode=cv2.BORDER_WRAP)
+        dz = np.float32(a[2, 0]) * self.u + np.float32(a[2, 1]) * self.v + np.float32(a[2, 2])
+        with np.errstate(divide="ignore"):
+            ground_m = np.float32(-ez) / dz  # negative or infinite: the ray misses the ground
+        return np.where((ground_m >= NEAR_M) & (ground_m < depth_m), ground, gray)
+
+
 class Camera:
     """A forward camera rigidly on the body: 90 deg horizontal FOV, grayscale."""
 
@@ -480,23 +626,32 @@ class Camera:
                  pixel_noise: float, blur: bool, rng: np.random.Generator) -> None:
         self.scene, self.w, self.h, self.hfov = scene, width, height, hfov_rad
         vfov = 2 * math.atan(math.tan(hfov_rad / 2) * height / width)
-        self.proj = pb.computeProjectionMatrixFOV(math.degrees(vfov), width / height, 0.05, 80.0,
-                                                  physicsClientId=scene.cid)
+        self.vfov = vfov
+        self.proj = pb.computeProjectionMatrixFOV(math.degrees(vfov), width / height, NEAR_M,
+                                                  FAR_M, physicsClientId=scene.cid)
         self.noise, self.blur, self.rng = pixel_noise, blur, rng
+        self.ground = GroundPlane(scene, width, height, hfov_rad, vfov) \
+            if scene.ground_drawn_by_camera else None
 
     def render(self, quad: Quadcopter) -> np.ndarray:
         r = quad.R
         eye = quad.pos + r[:, 0] * quad.p.camera_offset_m
         view = pb.computeViewMatrix(eye.tolist(), (eye + r[:, 0]).tolist(), r[:, 2].tolist(),
                                     physicsClientId=self.scene.cid)
-        _, _, rgba, _, _ = pb.getCameraImage(
+        self.scene.cull_to_view(eye, r, self.hfov, self.vfov, FAR_M)
+        _, _, rgba, depth_buffer, _ = pb.getCameraImage(
             self.w, self.h, view, self.proj, renderer=self.scene.renderer,
-            flags=pb.ER_NO_SEGMENTATION_MASK, shadow=0, lightDirection=[0.4, 0.3, 1.0],
-            # mostly ambient light: lit faces must not wash out to white (no corners there)
-            lightAmbientCoeff=0.5, lightDiffuseCoeff=0.35, lightSpecularCoeff=0.0,
-            physicsClientId=self.scene.cid)
+            flags=pb.ER_NO_SEGMENTATION_MASK, shadow=0, lightDirection=list(LIGHT_DIRECTION),
+            lightAmbientCoeff=LIGHT_AMBIENT, lightDiffuseCoeff=LIGHT_DIFFUSE,
+            lightSpecularCoeff=0.0, physicsClientId=self.scene.cid)
         rgba = np.asarray(rgba, np.uint8).reshape(self.h, self.w, 4)
         gray = cv2.cvtColor(rgba, cv2.COLOR_RGBA2GRAY)
+        if self.ground is not None:
+            d = np.asarray(depth_buffer, np.float32).reshape(self.h, self.w)
+            # the buffer holds OpenGL's depth, hyperbolic in the distance
+            depth_m = np.float32(FAR_M * NEAR_M) / (np.float32(FAR_M)
+                                                     - np.float32(FAR_M - NEAR_M) * d)
+            gray = self.ground.paint(gray, depth_m, eye, r)
         if self.blur:
             gray = cv2.GaussianBlur(gray, (3, 3), 0.6)
         if self.noise > 0:

@@ -314,3 +314,74 @@ def test_the_lidar_sees_through_glass_and_past_a_limb_the_vehicle_would_hit():
         assert corners is not None and len(corners) > 30
     finally:
         ep.close()
+
+
+class _Pose:
+    """What Camera.render reads of a vehicle: position, attitude, the camera's offset."""
+
+    def __init__(self, ep: Episode, x: float, y: float, yaw: float, pitch: float,
+                 roll: float) -> None:
+        import pybullet as pb
+
+        self.pos, self.p = np.array([x, y, 2.0]), ep.quad.p
+        quat = pb.getQuaternionFromEuler([roll, pitch, yaw])
+        self.R = np.array(pb.getMatrixFromQuaternion(quat)).reshape(3, 3)
+
+
+POSES = [(0.0, 0.5, 0.0, 0.0, 0.0), (10.0, 0.5, 0.3, 0.1, 0.05), (25.0, -1.0, -0.4, -0.15, 0.2),
+         (40.0, 2.0, 2.5, 0.2, -0.3)]
+
+
+@pytest.mark.parametrize("world", ["forest", "town"])
+def test_the_camera_draws_the_ground_as_tinyrenderer_would(world):
+    import pybullet as pb
+
+    ep = Episode(build_world(world, 0), sim_cfg("sim.camera_resolution=320x240",
+                                                "sim.renderer=tiny"))
+    cam, scene = ep.camera, ep.scene
+    cam.blur = False
+    try:
+        assert scene.ground_drawn_by_camera and cam.ground is not None
+        for pose in POSES:
+            q = _Pose(ep, *pose)
+            ours = cam.render(q).astype(int)
+            # the reference: TinyRenderer draws the ground itself
+            ground, cam.ground = cam.ground, None
+            pb.changeVisualShape(scene.ground_id, -1, rgbaColor=[1, 1, 1, 1],
+                                 physicsClientId=scene.cid)
+            ref = cam.render(q).astype(int)
+            pb.changeVisualShape(scene.ground_id, -1, rgbaColor=[0, 0, 0, 0],
+                                 physicsClientId=scene.cid)
+            cam.ground = ground
+            diff = np.abs(ours - ref)
+            # the same texture, lit alike, in the same place and behind the same obstacles;
+            # the residue is TinyRenderer shearing the texture along each triangle's diagonal
+            assert diff.mean() < 5, (pose, diff.mean())
+            assert (diff > 40).mean() < 0.01, (pose, (diff > 40).mean())
+            # the ground near the vehicle, texel for texel (a flipped or shifted texture
+            # correlates near 0)
+            lower = (ours[cam.h * 3 // 4:].ravel(), ref[cam.h * 3 // 4:].ravel())
+            assert abs(lower[0].mean() - lower[1].mean()) < 3
+            assert np.corrcoef(*lower)[0, 1] > 0.9, (pose, np.corrcoef(*lower)[0, 1])
+    finally:
+        ep.close()
+
+
+@pytest.mark.parametrize("world", ["forest-limbs", "glass"])
+def test_culling_the_meshes_out_of_view_changes_no_pixel(world):
+    import pybullet as pb
+
+    ep = Episode(build_world(world, 0), sim_cfg("sim.camera_resolution=320x240",
+                                                "sim.renderer=tiny"))
+    cam, scene = ep.camera, ep.scene
+    try:
+        culled = [cam.render(_Pose(ep, *pose)) for pose in POSES]
+        assert not scene._cull_shown.all()  # something was out of view
+        for k, (body, _, _) in enumerate(scene._cullable):
+            pb.changeVisualShape(body, -1, rgbaColor=list(scene._cull_rgba[k]),
+                                 physicsClientId=scene.cid)
+        scene.cull_to_view = lambda *args: None  # everything drawn
+        for pose, frame in zip(POSES, culled, strict=True):
+            assert np.array_equal(cam.render(_Pose(ep, *pose)), frame), pose
+    finally:
+        ep.close()
