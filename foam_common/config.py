@@ -219,6 +219,10 @@ class PlannerConfig:
                                 "camera's view a place is free only when the camera saw it free "
                                 "too (the lidar's plane misses what hangs above or below it, and "
                                 "its beam passes through glass)")
+    camera_frees: bool = opt(False, "foam planner with camera and lidar: the camera's view "
+                             "counts as known free beside the lidar's (off: the camera adds "
+                             "obstacles, and its view flies the vehicle only once no lidar is "
+                             "measuring; on, its parallax bounds let trunks through at 10 m/s)")
     lidar_only_speed_m_s: float = opt(3.0, "speed cap with the camera lost", lo=0.0, hi=30.0)
     camera_only_speed_m_s: float = opt(1.5, "speed cap with the lidar lost", lo=0.0, hi=30.0)
 
@@ -368,6 +372,7 @@ PLANNER_PRESETS: dict[str, tuple[str, ...]] = {
     "lidar-only": (*FOAM, "planner.w_camera=0", "planner.w_lidar=1"),
     "camera-only": (*FOAM, "planner.w_camera=1", "planner.w_lidar=0"),
     "foam-camera-confirms": (*FOAM, "planner.camera_confirms=true"),
+    "foam-camera-frees": (*FOAM, "planner.camera_frees=true"),
     "straight": ("planner.mode=straight",),
     "foam-sector": (*FOAM, "planner.mode=sector"),
     "foam-sweep": (*FOAM, "planner.mode=sector", "planner.turn_sweep=true"),

@@ -479,19 +479,26 @@ class FastPlanner:
         and a stop planned through the hidden space is no stop at all (seen: forest-dense
         seed 1007 at 10 m/s, pitched 30 deg accelerating, before this check).
 
-        With ``planner.camera_confirms`` and both sensors remembered, a point inside the
-        camera's view (from ``pos``, ``yaw``) must be seen free by the camera as well: the
-        lidar's plane says nothing of what hangs above or below it, and its beam passes
-        through glass."""
-        sources = {s[5] for s in self._scans}
-        if not (self.cfg.camera_confirms and {"camera", "lidar"} <= sources):
-            return self._visible(traj, self._scans).all(axis=1)
-        lidar = self._visible(traj, [s for s in self._scans if s[5] == "lidar"])
-        camera = self._visible(traj, [s for s in self._scans if s[5] == "camera"])
-        rel = traj - pos
-        in_view = np.abs(wrap_angle(np.arctan2(rel[..., 1], rel[..., 0]) - yaw)) <= \
-            self.hfov / 2
-        return (lidar & (camera | ~in_view)).all(axis=1)
+        Whose view counts: beside a measuring lidar (one remembered) the lidar's alone --
+        the camera's is a lower bound from parallax, and with it trunks got through when the
+        plane, pitched accelerating, saw short (forest-dense at 10 m/s: 15 of 50 episodes
+        collided, none with the lidar's view alone); the camera's obstacles count all the
+        same, through the field. The camera's view flies the vehicle once no lidar measures
+        (or with ``planner.camera_frees``, as before). With ``planner.camera_confirms`` and
+        both sensors remembered, a point inside the camera's view (from ``pos``, ``yaw``)
+        must be seen free by both: the lidar's plane says nothing of what hangs above or
+        below it, and its beam passes through glass."""
+        lidar_scans = [s for s in self._scans if s[5] == "lidar"]
+        camera_scans = [s for s in self._scans if s[5] == "camera"]
+        if self.cfg.camera_confirms and lidar_scans and camera_scans:
+            lidar = self._visible(traj, lidar_scans)
+            camera = self._visible(traj, camera_scans)
+            rel = traj - pos
+            in_view = np.abs(wrap_angle(np.arctan2(rel[..., 1], rel[..., 0]) - yaw)) <= \
+                self.hfov / 2
+            return (lidar & (camera | ~in_view)).all(axis=1)
+        scans = lidar_scans if lidar_scans and not self.cfg.camera_frees else self._scans
+        return self._visible(traj, scans).all(axis=1)
 
     @staticmethod
     def _visible(traj: np.ndarray, scans: Sequence) -> np.ndarray:

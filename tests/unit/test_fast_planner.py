@@ -373,3 +373,21 @@ def test_with_camera_confirms_the_lidar_alone_does_not_free_the_cameras_view(con
         assert out.command.speed_m_s < 2.5 or not ahead
     else:  # ... while without, the lidar's view is enough
         assert out.command.speed_m_s >= 4.0 and ahead
+
+
+@pytest.mark.parametrize("frees", [False, True])
+def test_beside_a_measuring_lidar_only_with_camera_frees_does_the_cameras_view_free_space(
+        frees):
+    # GIVEN, at 10 m/s, a lidar pitched so that its plane meets the ground 4 m ahead (its
+    # view free only that far) and a camera whose parallax bounds say free to 30 m
+    p = fused_planner(f"planner.camera_frees={str(frees).lower()}")
+    out = p.step(T0, state(vel=(10.0, 0.0)), camera_profile([], seen_m=30.0),
+                 lidar([], seen_m=4.0))
+    if frees:  # THEN with the camera's view counted it flies on
+        assert out.command.speed_m_s >= 8.0
+    else:  # ... and without it only a stop within the lidar's 4 m is admissible: it brakes
+        assert out.command.speed_m_s < 5.0
+    # AND with no lidar measuring, the camera's view flies the vehicle either way
+    q = fused_planner(f"planner.camera_frees={str(frees).lower()}")
+    alone = q.step(T0, state(vel=(4.5, 0.0)), camera_profile([], seen_m=30.0), None)
+    assert alone.command.speed_m_s > 1.0
