@@ -7,8 +7,7 @@ the camera frame as it is drawn now (the ground by ``GroundPlane``, the collisio
 hidden, the meshes out of view culled) and, side by side on the same poses, as it was
 drawn before (TinyRenderer drawing the ground and every collision shape under its
 textured mesh, nothing culled), with the ratio; then the parts of a bare
-``getCameraImage`` now (whole, looking at the sky: the per-triangle cost alone, an empty
-scene) and ``rayTestBatch`` over 920 horizontal beams with 1, 2 and all threads.
+``getCameraImage`` now and before (one forward view) and of an empty scene, and ``rayTestBatch`` over 920 horizontal beams with 1, 2 and all threads.
 Medians over the poses (and 30 repetitions for the bare calls).
 """
 
@@ -91,7 +90,6 @@ def main() -> None:
     out["camera_frame_ratio_now_to_before"] = round(
         out["camera_frame_ms_now"] / out["camera_frame_ms_as_before"], 3)
     out["render_ms_bare_before"] = bare([1, 0, 2], [0, 0, 1])
-    out["render_ms_bare_before_sky_only"] = bare([0, 0, 100], [1, 0, 0])  # triangles, no pixels
     for body in range(pb.getNumBodies(physicsClientId=cid)):
         pb.changeVisualShape(pb.getBodyUniqueId(body, physicsClientId=cid), -1,
                              rgbaColor=[1, 1, 1, 0], physicsClientId=cid)
