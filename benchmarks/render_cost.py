@@ -6,9 +6,10 @@ At 320x240 with TinyRenderer, over 40 poses along a weave through the world (see
 the camera frame as it is drawn now (the ground by ``GroundPlane``, the collision shapes
 hidden, the meshes out of view culled) and, side by side on the same poses, as it was
 drawn before (TinyRenderer drawing the ground and every collision shape under its
-textured mesh, nothing culled), with the ratio; then the parts of a bare
-``getCameraImage`` now and before (one forward view) and of an empty scene, and ``rayTestBatch`` over 920 horizontal beams with 1, 2 and all threads.
-Medians over the poses (and 30 repetitions for the bare calls).
+textured mesh, nothing culled), with the ratio; then a bare ``getCameraImage`` of one
+forward view now and before and of an empty scene, and ``rayTestBatch`` over 920
+horizontal beams with 1, 2 and all threads. Medians over the poses (and 30 repetitions
+for the bare calls).
 """
 
 from __future__ import annotations
