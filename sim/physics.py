@@ -165,7 +165,8 @@ def _chunk(x_m: float, y_m: float) -> tuple[int, int]:
 
 CELL_M = 2.0  # surfaces are split into cells this size, each carrying the whole texture
 # pybullet draws a body's collision shape when it has no visual shape, so the textured
-# mesh must lie just outside the collision geometry or the two z-fight
+# mesh was put just outside the collision geometry (or the two z-fight); the collision
+# shapes are hidden now, the outset stays so that the frames stay as they were
 VISUAL_OUTSET_M = 0.01
 
 
@@ -280,7 +281,7 @@ class Scene:
         pixels, without the triangles that cannot reach the image. ``rot``'s columns are
         the camera's forward, left and up axes in the world."""
         if self.renderer != pb.ER_TINY_RENDERER or not self._cullable:
-            return  # OpenGL draws alpha 0 too: nothing to gain there
+            return  # measured with TinyRenderer only
         c = (self._cull_centres - eye) @ rot  # centres in camera axes
         sh, ch = math.sin(hfov_rad / 2), math.cos(hfov_rad / 2)
         sv, cv = math.sin(vfov_rad / 2), math.cos(vfov_rad / 2)
