@@ -6,10 +6,12 @@ At 320x240 with TinyRenderer, over 40 poses along a weave through the world (see
 the camera frame as it is drawn now (the ground by ``GroundPlane``, the collision shapes
 hidden, the meshes out of view culled) and, side by side on the same poses, as it was
 drawn before (TinyRenderer drawing the ground and every collision shape under its
-textured mesh, nothing culled), with the ratio; then a bare ``getCameraImage`` of one
-forward view now and before and of an empty scene, and ``rayTestBatch`` over 920
-horizontal beams with 1, 2 and all threads. Medians over the poses (and 30 repetitions
-for the bare calls).
+textured mesh, nothing culled), with the ratio, and from before the three changes one
+after the other (collision shapes hidden, then the ground plane, then the culling); a bare
+``getCameraImage`` of one forward view now and before, of the obstacle meshes looking
+straight up (nothing visible, nothing culled: what TinyRenderer pays per triangle) and of
+an empty scene; and ``rayTestBatch`` over 920 horizontal beams with 1, 2 and all threads.
+Medians over three passes of the poses (and 30 repetitions for the bare calls).
 """
 
 from __future__ import annotations
@@ -45,9 +47,9 @@ class Pose:
         self.R = np.array(pb.getMatrixFromQuaternion(quat)).reshape(3, 3)
 
 
-def frames_ms(ep: Episode, poses: list[Pose]) -> float:
+def frames_ms(ep: Episode, poses: list[Pose], passes: int = 3) -> float:
     ts = []
-    for q in poses:
+    for q in poses * passes:
         t = time.perf_counter()
         ep.camera.render(q)
         ts.append(time.perf_counter() - t)
@@ -76,6 +78,7 @@ def main() -> None:
     cid, proj = ep.scene.cid, ep.camera.proj
     poses = [Pose(ep.quad.p, 1.2 * k, 3 * math.sin(k / 6), 0.4 * math.sin(k / 5),
                   0.1 * math.sin(k / 3)) for k in range(40)]
+    frames_ms(ep, poses)  # warm-up: the first frames pay for loading the meshes
     out: dict = {"world": args.world, "camera_frame_ms_now": frames_ms(ep, poses)}
 
     def bare(target: list[float], up: list[float]) -> float:
@@ -86,11 +89,24 @@ def main() -> None:
 
     ep.scene.cull_to_view(np.array([0, 0, 2.0]), np.eye(3), ep.camera.hfov, ep.camera.vfov, 80.0)
     out["render_ms_bare_now"] = bare([1, 0, 2], [0, 0, 1])
+    ground = ep.camera.ground
     draw_as_before(ep)
     out["camera_frame_ms_as_before"] = frames_ms(ep, poses)
     out["camera_frame_ratio_now_to_before"] = round(
         out["camera_frame_ms_now"] / out["camera_frame_ms_as_before"], 3)
     out["render_ms_bare_before"] = bare([1, 0, 2], [0, 0, 1])
+    # the three changes applied one after the other, on the same poses
+    scene = ep.scene
+    for body in scene.obstacle_ids:
+        pb.changeVisualShape(body, -1, rgbaColor=[0, 0, 0, 0], physicsClientId=cid)
+    out["camera_frame_ms_before_without_collision_shapes"] = frames_ms(ep, poses)
+    pb.changeVisualShape(scene.ground_id, -1, rgbaColor=[0, 0, 0, 0], physicsClientId=cid)
+    ep.camera.ground = ground
+    out["camera_frame_ms_and_ground_plane"] = frames_ms(ep, poses)
+    # what the obstacle meshes cost where none of them can be seen: per-triangle work
+    out["render_ms_looking_up_unculled"] = bare([0, 0, 100], [1, 0, 0])
+    del scene.cull_to_view  # the class's method again
+    out["camera_frame_ms_and_culling"] = frames_ms(ep, poses)
     for body in range(pb.getNumBodies(physicsClientId=cid)):
         pb.changeVisualShape(pb.getBodyUniqueId(body, physicsClientId=cid), -1,
                              rgbaColor=[1, 1, 1, 0], physicsClientId=cid)

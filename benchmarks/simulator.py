@@ -24,9 +24,9 @@ from sim.episode import Episode
 from sim.worlds import build_world
 
 
-def run(resolution: str, seconds: float, camera: bool = True) -> dict:
-    cfg = load_config(overrides=[f"sim.camera_resolution={resolution}", "sim.t_max_s=1000"],
-                      env={}).sim
+def run(resolution: str, seconds: float, camera: bool = True, renderer: str = "auto") -> dict:
+    cfg = load_config(overrides=[f"sim.camera_resolution={resolution}", "sim.t_max_s=1000",
+                                 f"sim.renderer={renderer}"], env={}).sim
     ep = Episode(build_world("forest", 0), cfg, camera=camera)
     cam_ms, lidar_ms, physics_ms = [], [], []
     try:
@@ -73,10 +73,12 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--json", help="write the figures here")
     p.add_argument("--seconds", type=float, default=20.0, help="sim seconds per resolution")
+    p.add_argument("--renderer", default="auto", choices=["auto", "tiny", "egl"],
+                   help="sim.renderer (auto: TinyRenderer up to 480x320, EGL above)")
     args = p.parse_args()
     out: dict = {}
     for res in ("320x240", "640x480"):
-        out.update(run(res, args.seconds))
+        out.update(run(res, args.seconds, renderer=args.renderer))
     out.update(run("320x240", args.seconds, camera=False))
     report(out, args.json)
 

@@ -366,8 +366,8 @@ class Scene:
         The renderers pay a fixed cost per visual body and frame (about 0.1 ms each with
         EGL), so a forest of 200 trunks drawn as a few meshes renders several times faster;
         TinyRenderer also pays for every triangle it is given, seen or not (a forest's trunks
-        cost 5.7 ms a frame looking at the sky), so the chunks out of view are not given
-        (:meth:`cull_to_view`).
+        cost ~6 ms a frame with none in view: benchmarks/render_cost.py), so the chunks out
+        of view are not given (:meth:`cull_to_view`).
         """
         cid = self.cid
         meshes: dict[tuple[tuple[int, int], str], tuple[list, list, list, list]] = {}
@@ -383,7 +383,7 @@ class Scene:
 
         def unseen(body: int) -> None:
             # pybullet draws a body without a visual shape as its collision shape: a
-            # second trunk inside the textured one, a quarter of a frame's cost, no pixel
+            # second trunk inside the textured one, a third of a frame's cost, no pixel
             pb.changeVisualShape(body, -1, rgbaColor=[0, 0, 0, 0], physicsClientId=cid)
 
         for k, c in enumerate(self.world.cylinders):
@@ -574,13 +574,13 @@ LIGHT_AMBIENT, LIGHT_DIFFUSE = 0.5, 0.35
 class GroundPlane:
     """The textured ground as the camera sees it, drawn exactly and cheaply.
 
-    TinyRenderer shades each ground pixel at about 0.2 us, half the image: 8 of a 320x240
-    frame's 20 ms. The ground is a plane tiled with one texture, so the image of it is one
-    homography of that texture (``cv2.warpPerspective``, wrapping) at 0.5 ms, lit as
-    TinyRenderer lights it (ambient + diffuse, its normal straight up), and its depth per
-    pixel is ``-eye_z / ray_z``. Unlike TinyRenderer it maps the texture perspective-
-    correctly (TinyRenderer shears it along each triangle's diagonal), as OpenGL does,
-    and it does not end 60 m beyond the world's bounds.
+    TinyRenderer shades each ground pixel at about 0.2 us, half the image: 7 ms of a
+    320x240 frame (benchmarks/render_cost.py). The ground is a plane tiled with one
+    texture, so the image of it is one homography of that texture (``cv2.warpPerspective``,
+    wrapping), lit as TinyRenderer lights it (ambient + diffuse, its normal straight up),
+    and its depth per pixel is ``-eye_z / ray_z``. Unlike TinyRenderer it maps the texture
+    perspective-correctly (TinyRenderer shears it along each triangle's diagonal), as
+    OpenGL does, and it does not end 60 m beyond the world's bounds.
     """
 
     def __init__(self, scene: Scene, width: int, height: int, hfov_rad: float,
