@@ -91,6 +91,11 @@ class CameraCore:
         win = (cfg.lk_window_px, cfg.lk_window_px)
         self._lk_params = dict(winSize=win, maxLevel=cfg.lk_levels,
                         criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+        refine = cfg.lk_refine_px
+        self._refine_params = dict(
+            winSize=(refine, refine), maxLevel=0, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01)) \
+            if refine else None
         self._seq = 0
         self.frozen_frames = 0
         self.reset()
@@ -128,6 +133,13 @@ class CameraCore:
         p0 = np.ascontiguousarray(pts, np.float32).reshape(-1, 1, 2)
         nxt, st, err = cv2.calcOpticalFlowPyrLK(a, b, p0, None, **self._lk_params)
         ok = (st.reshape(-1) == 1) & (err.reshape(-1) < LK_MAX_ERROR)
+        if self._refine_params is not None:
+            # the pyramid's window straddles a limb a few pixels thick and the background
+            # behind it, and lands between their motions; a small window started there
+            # follows the limb alone
+            fine, st_fine, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, nxt.copy(),
+                                                        **self._refine_params)
+            nxt = np.where(st_fine.reshape(-1, 1, 1) == 1, fine, nxt)
         h, w = a.shape
         nxt = nxt.reshape(-1, 2)
         ok &= (nxt[:, 0] >= 0) & (nxt[:, 0] < w) & (nxt[:, 1] >= 0) & (nxt[:, 1] < h)
