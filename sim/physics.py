@@ -115,16 +115,17 @@ def _texture_image(kind: str, rng: np.random.Generator, size: int = 256) -> np.n
 # ---------------------------------------------------------------- the scene
 
 
-def _cylinder_mesh(radius: float, height: float, segments: int = 16, caps: bool = False
-                   ) -> tuple[list, list, list, list]:
+def _cylinder_mesh(radius: float, height: float, segments: int = 16, caps: bool = False,
+                   cell_m: float | None = None) -> tuple[list, list, list, list]:
     """A vertical cylinder centred on the origin, in textured cells.
 
-    Rings every ``CELL_M`` up the trunk; around it, the texture repeats four times. With
-    ``caps`` its ends are closed by discs (a limb's ends show; a trunk's never do).
+    Rings every ``cell_m`` (``CELL_M``) up the trunk; around it, the texture repeats four
+    times. With ``caps`` its ends are closed by discs (a limb's ends show; a trunk's never
+    do).
     """
     verts, uvs, normals, idx = [], [], [], []
     radius = radius / math.cos(math.pi / segments) + VISUAL_OUTSET_M  # circumscribed
-    rings = max(1, round(height / CELL_M))
+    rings = max(1, round(height / (cell_m or CELL_M)))
     per_copy = segments // 4
     for r in range(rings):
         z0, z1 = height * r / rings - height / 2, height * (r + 1) / rings - height / 2
@@ -168,6 +169,7 @@ CELL_M = 2.0  # surfaces are split into cells this size, each carrying the whole
 # mesh was put just outside the collision geometry (or the two z-fight); the collision
 # shapes are hidden now, the outset stays so that the frames stay as they were
 VISUAL_OUTSET_M = 0.01
+LIMB_BARK_ASPECT = 2.0  # a limb's texture cell: this many times longer than wide
 
 
 def _quad_grid(origin: np.ndarray, du: np.ndarray, dv: np.ndarray, normal: list[float],
@@ -408,7 +410,11 @@ class Scene:
             unseen(body)
             self.obstacle_ids[body] = f"limb {k}"
             rot = np.array(pb.getMatrixFromQuaternion(q)).reshape(3, 3)
-            v, i, uv, n = _cylinder_mesh(limb.radius_m, limb.length_m, segments=8, caps=True)
+            # bark twice as long as wide along the limb: with the trunks' 2 m cells a
+            # 0.16 m limb's texture was stretched 16:1 into streaks along it, no corner
+            # on it that a tracker could follow along its length
+            v, i, uv, n = _cylinder_mesh(limb.radius_m, limb.length_m, segments=8, caps=True,
+                                         cell_m=LIMB_BARK_ASPECT * math.pi * limb.radius_m / 2)
             add((_chunk(limb.x_m, limb.y_m), limb.texture),
                 [list(rot @ np.array(p) + centre) for p in v], i, uv,
                 [list(rot @ np.array(x)) for x in n])

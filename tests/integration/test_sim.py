@@ -316,6 +316,35 @@ def test_the_lidar_sees_through_glass_and_past_a_limb_the_vehicle_would_hit():
         ep.close()
 
 
+def test_a_limb_carries_bark_a_tracker_can_follow_along_it():
+    from sim.worlds import Limb
+
+    # GIVEN a limb crossing the view 3 m ahead, 0.25 m above the camera
+    world = World("limb", 0, (0.0, 0.0), 0.0, (100.0, 0.0), 2.0,
+                  limbs=(Limb(3.0, 2.0, 2.25, -math.pi / 2, 4.0),))
+    ep = Episode(world, sim_cfg())
+    try:
+        image, _ = ep.sensors()
+        ep.advance()
+        image, _ = ep.sensors()
+        gray = image.to_array().astype(np.float32)
+        # THEN inside its silhouette (rows where it is 0.16 m thick, a band at mid-height)
+        # the texture varies along the limb about as much as across it: not streaks that
+        # leave a tracker's motion along the limb undetermined (16:1 before: 0.25)
+        sky = gray[: gray.shape[0] // 2]  # above the horizon, where the limb is
+        rows = np.flatnonzero((sky[:, 100:220] < 120).mean(axis=1) > 0.9)
+        assert 5 <= len(rows) <= 14, rows
+        band = gray[rows[1]:rows[-1], 100:220]
+        along = np.abs(np.diff(band, axis=1)).mean()
+        across = np.abs(np.diff(band, axis=0)).mean()
+        assert along > 0.5 * across, (along, across)
+        corners = cv2.goodFeaturesToTrack(image.to_array()[rows[0]:rows[-1] + 1, 100:220],
+                                          50, 0.01, 4)
+        assert corners is not None and len(corners) >= 5
+    finally:
+        ep.close()
+
+
 class _Pose:
     """What Camera.render reads of a vehicle: position, attitude, the camera's offset."""
 
