@@ -92,9 +92,10 @@ class CameraConfig:
     block_size_px: int = opt(5, "Shi-Tomasi block size", lo=3, hi=31)
     lk_window_px: int = opt(15, "Lucas-Kanade window side", lo=5, hi=63)
     lk_levels: int = opt(3, "Lucas-Kanade pyramid levels", lo=0, hi=8)
-    lk_refine_px: int = opt(0, "after the pyramid, refine each track at full resolution with "
-                            "a window this small (0: off), so a thin limb's track is not "
-                            "pulled by the background around it", lo=0, hi=63)
+    lk_refine: bool | None = opt(None, "after the pyramid, refine each track at full "
+                                 "resolution in a small window (auto: foam): a glass pane's "
+                                 "markings are tracked, not the background seen through it")
+    lk_refine_px: int = opt(7, "the refinement's window side", lo=3, hi=63)
     flow_frames: int = opt(3, "frames a feature is tracked over ('the past three frames')",
                            lo=1, hi=10)
     epsilon: float = opt(1e-6, "eq. 1 epsilon", lo=0.0, hi=1.0)

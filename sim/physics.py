@@ -116,17 +116,18 @@ def _texture_image(kind: str, rng: np.random.Generator, size: int = 256) -> np.n
 
 
 def _cylinder_mesh(radius: float, height: float, segments: int = 16, caps: bool = False,
-                   cell_m: float | None = None) -> tuple[list, list, list, list]:
+                   cell_m: float | None = None, copies_around: int = 4
+                   ) -> tuple[list, list, list, list]:
     """A vertical cylinder centred on the origin, in textured cells.
 
-    Rings every ``cell_m`` (``CELL_M``) up the trunk; around it, the texture repeats four
-    times. With ``caps`` its ends are closed by discs (a limb's ends show; a trunk's never
-    do).
+    Rings every ``cell_m`` (``CELL_M``) up the trunk; around it, the texture repeats
+    ``copies_around`` times. With ``caps`` its ends are closed by discs (a limb's ends
+    show; a trunk's never do).
     """
     verts, uvs, normals, idx = [], [], [], []
     radius = radius / math.cos(math.pi / segments) + VISUAL_OUTSET_M  # circumscribed
     rings = max(1, round(height / (cell_m or CELL_M)))
-    per_copy = segments // 4
+    per_copy = segments // copies_around
     for r in range(rings):
         z0, z1 = height * r / rings - height / 2, height * (r + 1) / rings - height / 2
         for k in range(segments):
@@ -410,11 +411,14 @@ class Scene:
             unseen(body)
             self.obstacle_ids[body] = f"limb {k}"
             rot = np.array(pb.getMatrixFromQuaternion(q)).reshape(3, 3)
-            # bark twice as long as wide along the limb: with the trunks' 2 m cells a
-            # 0.16 m limb's texture was stretched 16:1 into streaks along it, no corner
-            # on it that a tracker could follow along its length
+            # the bark once around the limb and twice as long along it: with the trunks'
+            # cells (2 m, four copies around) a 0.16 m limb's texture was stretched 16:1
+            # into streaks along it, no corner a tracker could follow along its length;
+            # smaller copies put its blotches under a pixel a few metres off, where
+            # TinyRenderer's nearest texel turns them into noise that shimmers as it moves
             v, i, uv, n = _cylinder_mesh(limb.radius_m, limb.length_m, segments=8, caps=True,
-                                         cell_m=LIMB_BARK_ASPECT * math.pi * limb.radius_m / 2)
+                                         cell_m=LIMB_BARK_ASPECT * 2 * math.pi * limb.radius_m,
+                                         copies_around=1)
             add((_chunk(limb.x_m, limb.y_m), limb.texture),
                 [list(rot @ np.array(p) + centre) for p in v], i, uv,
                 [list(rot @ np.array(x)) for x in n])

@@ -95,7 +95,7 @@ class CameraCore:
         self._refine_params = dict(
             winSize=(refine, refine), maxLevel=0, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
             criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01)) \
-            if refine else None
+            if resolve_switch(cfg.lk_refine, cfg.mode) else None
         self._seq = 0
         self.frozen_frames = 0
         self.reset()
@@ -134,9 +134,10 @@ class CameraCore:
         nxt, st, err = cv2.calcOpticalFlowPyrLK(a, b, p0, None, **self._lk_params)
         ok = (st.reshape(-1) == 1) & (err.reshape(-1) < LK_MAX_ERROR)
         if self._refine_params is not None:
-            # the pyramid's window straddles a limb a few pixels thick and the background
-            # behind it, and lands between their motions; a small window started there
-            # follows the limb alone
+            # the pyramid's 15 px window around a pane's dot takes in the background seen
+            # through the glass and lands between the two motions; a small window started
+            # there follows the dot (glass, tuning seeds 1000-1089: 58 of 90 flights
+            # against 42; docs/results.md)
             fine, st_fine, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, nxt.copy(),
                                                         **self._refine_params)
             nxt = np.where(st_fine.reshape(-1, 1, 1) == 1, fine, nxt)
