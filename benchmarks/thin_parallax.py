@@ -1,112 +1,164 @@
 """Does the camera measure a thin limb's parallax as it measures a trunk's?
 
-    .venv/bin/python benchmarks/thin_parallax.py [--json PATH] [SECTION.FIELD=VALUE ...]
+    .venv/bin/python benchmarks/thin_parallax.py [--json PATH] [--flight WORLD:SEED]
+                                                 [SECTION.FIELD=VALUE ...]
 
-The vehicle flies straight at 3 m/s, level, towards a limb crossing its way 12 m ahead,
-0.25 m above it, with two trunks beside the way, until it hits the limb. Every camera
-frame, each consistent feature tracked over the full ``depth_frames`` is cast as a
-pybullet ray from the camera's pose along its bearing; where the ray meets an obstacle or
-the ground 1.5-9 m away, the parallax that true point has between the frames
-(the angle it subtends from the two camera positions) is set against the parallax the
-camera measured (``sqrt(2) sigma / rel_error``). Reported per surface (ground, trunk,
-limb) as medians and deciles of measured / true, for the limb 0.16 m thick (the
-``forest-limbs`` limb) and 0.4 m thick. A ratio below 1 ranges the feature too far: a
-tracking window wider than the limb lands between its motion and the background's.
+Every camera frame, each consistent feature tracked over the full ``depth_frames`` is cast
+as a pybullet ray from the camera's pose along its bearing; where the ray meets an obstacle
+or the ground 1.5-9 m away, the parallax that true point has between the two frames (the
+angle the two camera positions subtend at it) is set against the parallax the camera
+measured (``sqrt(2) sigma / rel_error``). Reported per surface (ground, trunk, limb by
+distance) as medians and deciles of measured / true. A ratio below 1 ranges the feature
+too far.
+
+Without ``--flight``: the vehicle flies straight at 3 m/s, level, towards a limb crossing
+its way 12 m ahead, 0.25 m above it, with two trunks beside the way, until it hits it; for
+the limb 0.16 m thick (the ``forest-limbs`` limb) and 0.4 m thick, in ``--limb-texture``
+(bark). With ``--flight``: a
+``foam`` flight at 4.5 m/s through that world and seed (accelerating, turning, braking).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+from typing import Any
 
 import numpy as np
 import pybullet as pb
 from report import report
 
 import services.camera.core as camera_core
-from foam_common.config import load_config
-from foam_common.messages import VelocityCommand
+from foam_common.config import load_config, planner_preset
+from foam_common.messages import SectorOccupancy, VehicleState, VelocityCommand
 from foam_common.sectors import focal_px
 from services.camera.core import CameraCore, perceive_image
 from sim.episode import Episode
-from sim.worlds import Cylinder, Limb, World
+from sim.inproc import Pipeline
+from sim.worlds import Cylinder, Limb, World, build_world
 
-SPEED_M_S = 3.0
 RANGE_M = (1.5, 9.0)
 
 
-def ratios(overrides: list[str], limb_radius_m: float) -> dict:
+class Parallax:
+    """Measured / true parallax of each feature the camera core just triangulated."""
+
+    def __init__(self, ep: Episode, core: CameraCore, cfg: Any) -> None:
+        self.ep, self.core, self.frames = ep, core, cfg.camera.depth_frames
+        width_px = int(cfg.sim.camera_resolution.split("x")[0])
+        self.sigma = math.sqrt(2) * cfg.camera.feature_noise_px / focal_px(width_px, core.hfov)
+        self.ratios: dict[str, list[float]] = {}
+        self._seen: dict = {}
+        self._original = camera_core.feature_depths
+
+        def keep_cameras(*args, **kw):  # where each feature was first seen from
+            self._seen.update(c_old=args[5].copy(), c_now=np.array(args[3].position_enu_m),
+                              age=kw.get("old_group"))
+            return self._original(*args, **kw)
+
+        camera_core.feature_depths = keep_cameras
+
+    def close(self) -> None:
+        camera_core.feature_depths = self._original
+
+    def frame(self, yaw_rad: float) -> None:
+        fd = self.core.last_depth
+        if fd is None or not len(fd.metric) or "c_now" not in self._seen:
+            return
+        c1, c_old, age = self._seen["c_now"], self._seen["c_old"], self._seen["age"]
+        az = fd.bearing_rad + yaw_rad
+        d = np.stack([np.cos(fd.elevation_rad) * np.cos(az),
+                      np.cos(fd.elevation_rad) * np.sin(az), np.sin(fd.elevation_rad)], axis=1)
+        hits = pb.rayTestBatch([list(c1 + 0.05 * x) for x in d], [list(c1 + 30.0 * x) for x in d],
+                               physicsClientId=self.ep.scene.cid)
+        for i, h in enumerate(hits):
+            if h[0] < 0 or not fd.consistent[i] or age[i] < self.frames:
+                continue
+            x = np.array(h[3])
+            r = float(np.linalg.norm(x - c1))
+            u, v = x - c_old[i], x - c1
+            true = math.acos(float(np.clip(u @ v / np.linalg.norm(u) / np.linalg.norm(v),
+                                           -1.0, 1.0)))
+            if not RANGE_M[0] <= r <= RANGE_M[1] or true < 0.005:
+                continue
+            kind = self.ep.scene.obstacle_ids.get(h[0], "ground").split()[0]
+            kind = {"cylinder": "trunk"}.get(kind, kind)
+            if kind == "limb":
+                kind = f"limb at {min(int(r / 2) * 2, 8)}-{min(int(r / 2) * 2, 8) + 2} m"
+            self.ratios.setdefault(kind, []).append(self.sigma / fd.rel_error[i] / true)
+
+    def summary(self) -> dict:
+        return {k: {"features": len(v), "median": round(float(np.median(v)), 2),
+                    "p10": round(float(np.percentile(v, 10)), 2),
+                    "p90": round(float(np.percentile(v, 90)), 2)}
+                for k, v in sorted(self.ratios.items())}
+
+
+def straight(overrides: list[str], limb_radius_m: float, texture: str) -> dict:
     cfg = load_config(overrides=overrides, env={})
     world = World("thin-limb", 0, (0.0, 0.0), 0.0, (100.0, 0.0), 2.0,
                   cylinders=(Cylinder(14.0, 3.0, 0.3, 6.0), Cylinder(16.0, -2.5, 0.3, 6.0)),
-                  limbs=(Limb(12.0, 2.0, 2.25, -math.pi / 2, 4.0, limb_radius_m),))
+                  limbs=(Limb(12.0, 2.0, 2.25, -math.pi / 2, 4.0, limb_radius_m,
+                              texture),))
     ep = Episode(world, cfg.sim)
     core = CameraCore(cfg.camera, cfg.sectors)
-    width_px = int(cfg.sim.camera_resolution.split("x")[0])
-    sigma = math.sqrt(2) * cfg.camera.feature_noise_px / focal_px(width_px, core.hfov)
-    seen: dict = {}
-    original = camera_core.feature_depths
-
-    def keep_old_positions(*args, **kw):  # the cameras each feature was first seen from
-        seen.update(c_old=args[5].copy(), c_now=np.array(args[3].position_enu_m),
-                    age=kw.get("old_group"))
-        return original(*args, **kw)
-
-    camera_core.feature_depths = keep_old_positions
-    out: dict[str, list[float]] = {}
+    measure = Parallax(ep, core, cfg)
     states: list = []
     try:
         while True:
             image, _ = ep.sensors()
             state = ep.state()
-            if image is not None and perceive_image(core, image, tuple(states[-2:])) and \
-                    core.last_depth is not None and len(core.last_depth.metric):
-                fd, c1 = core.last_depth, seen["c_now"]
-                az = fd.bearing_rad + state.yaw_rad
-                d = np.stack([np.cos(fd.elevation_rad) * np.cos(az),
-                              np.cos(fd.elevation_rad) * np.sin(az),
-                              np.sin(fd.elevation_rad)], axis=1)
-                hits = pb.rayTestBatch([list(c1 + 0.05 * x) for x in d],
-                                       [list(c1 + 30.0 * x) for x in d],
-                                       physicsClientId=ep.scene.cid)
-                for i, h in enumerate(hits):
-                    if h[0] < 0 or not fd.consistent[i] or \
-                            seen["age"][i] < cfg.camera.depth_frames:
-                        continue
-                    x = np.array(h[3])
-                    if not RANGE_M[0] <= np.linalg.norm(x - c1) <= RANGE_M[1]:
-                        continue
-                    u, v = x - seen["c_old"][i], x - c1
-                    true = math.acos(float(np.clip(
-                        u @ v / np.linalg.norm(u) / np.linalg.norm(v), -1.0, 1.0)))
-                    if true < 0.005:
-                        continue
-                    kind = ep.scene.obstacle_ids.get(h[0], "ground").split()[0]
-                    kind = {"cylinder": "trunk"}.get(kind, kind)
-                    if kind == "limb":
-                        kind = f"limb at {min(int(np.linalg.norm(x - c1) / 2) * 2, 8)} m"
-                    out.setdefault(kind, []).append(sigma / fd.rel_error[i] / true)
+            if image is not None and perceive_image(core, image, tuple(states[-2:])):
+                measure.frame(state.yaw_rad)
             states.append(state)
-            ep.apply(VelocityCommand(ep.time_ns, 1, ep.time_ns, SPEED_M_S, 0.0, 0.0, 2.0,
-                                     False))
+            ep.apply(VelocityCommand(ep.time_ns, 1, ep.time_ns, 3.0, 0.0, 0.0, 2.0, False))
             if ep.advance():
-                break
+                return measure.summary()
     finally:
-        camera_core.feature_depths = original
+        measure.close()
         ep.close()
-    return {k: {"features": len(v), "median": round(float(np.median(v)), 2),
-                "p10": round(float(np.percentile(v, 10)), 2),
-                "p90": round(float(np.percentile(v, 90)), 2)} for k, v in sorted(out.items())}
+
+
+def flight(overrides: list[str], world_name: str, seed: int) -> dict:
+    cfg = load_config(overrides=[*planner_preset("foam"), *overrides, "sim.speed_m_s=4.5"],
+                      env={})
+    ep = Episode(build_world(world_name, seed), cfg.sim, hfov_deg=cfg.sectors.hfov_deg)
+    pipe = Pipeline(cfg)
+    measure = Parallax(ep, pipe.camera, cfg)
+    yaw = [0.0]
+
+    def tap(_key: str, msg: Any) -> None:
+        if isinstance(msg, VehicleState):
+            yaw[0] = msg.yaw_rad
+        elif isinstance(msg, SectorOccupancy) and msg.source == "camera":
+            measure.frame(yaw[0])
+
+    try:
+        r = pipe.run(ep, tap=tap)
+        return {"outcome": r.outcome, "collided_with": r.collided_with, **measure.summary()}
+    finally:
+        measure.close()
+        ep.close()
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json")
+    ap.add_argument("--flight", help="WORLD:SEED, e.g. forest-limbs:1000")
+    ap.add_argument("--limb-texture", default="bark",
+                    help="the straight flight's limb: bark (as in forest-limbs), stripes, brick")
     ap.add_argument("overrides", nargs="*", help="SECTION.FIELD=VALUE")
     args = ap.parse_args()
-    figures = {"overrides": args.overrides,
-               "measured_over_true_parallax": {
-                   f"limb {2 * r:.2f} m thick": ratios(args.overrides, r) for r in (0.08, 0.2)}}
+    figures: dict = {"overrides": args.overrides}
+    if args.flight:
+        world_name, seed = args.flight.split(":")
+        figures["flight"] = args.flight
+        figures["measured_over_true_parallax"] = flight(args.overrides, world_name, int(seed))
+    else:
+        figures["measured_over_true_parallax"] = {
+            f"limb {2 * r:.2f} m thick": straight(args.overrides, r, args.limb_texture)
+            for r in (0.08, 0.2)}
+        figures["limb_texture"] = args.limb_texture
     report(figures, args.json)
 
 
