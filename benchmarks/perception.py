@@ -87,8 +87,12 @@ def bench_camera(frames: list[np.ndarray]) -> dict:
     core = CameraCore(foam_cfg.camera, foam_cfg.sectors)
     paper = CameraCore(paper_cfg.camera, paper_cfg.sectors)
     metric = CameraCore(foam_cfg.camera, foam_cfg.sectors)
+    # the same without the full-resolution refinement of each track (camera.lk_refine)
+    unrefined_cfg = load_config(overrides=["camera.mode=foam", "camera.lk_refine=false"],
+                                env={})
+    unrefined = CameraCore(unrefined_cfg.camera, unrefined_cfg.sectors)
     naive = NaiveCamera()
-    ours_ms, paper_ms, naive_ms, metric_ms = [], [], [], []
+    ours_ms, paper_ms, naive_ms, metric_ms, unrefined_ms = [], [], [], [], []
     for k, f in enumerate(frames):
         t0 = time.perf_counter()
         core.process(f, k * 33_333_333)
@@ -98,20 +102,24 @@ def bench_camera(frames: list[np.ndarray]) -> dict:
         paper.process(f, k * 33_333_333)
         t3 = time.perf_counter()
         # the same with the vehicle's pose (4.5 m/s forward): eq. 1 and the metric depth
-        metric.process(f, k * 33_333_333,
-                       pose=Pose(k * 33_333_333, np.array([0.15 * k, 0.0, 2.0]), 0.0, 0.0, 0.0))
+        pose = Pose(k * 33_333_333, np.array([0.15 * k, 0.0, 2.0]), 0.0, 0.0, 0.0)
+        metric.process(f, k * 33_333_333, pose=pose)
         t4 = time.perf_counter()
+        unrefined.process(f, k * 33_333_333, pose=pose)
+        t5 = time.perf_counter()
         if k >= 5:  # warm-up: the tracks and the reference's history fill
             ours_ms.append((t1 - t0) * 1e3)
             naive_ms.append((t2 - t1) * 1e3)
             paper_ms.append((t3 - t2) * 1e3)
             metric_ms.append((t4 - t3) * 1e3)
+            unrefined_ms.append((t5 - t4) * 1e3)
     ours, ref = statistics.median(ours_ms), statistics.median(naive_ms)
     return {"camera_ms_median": round(ours, 3), "camera_naive_ms_median": round(ref, 3),
             "camera_ratio": round(ours / ref, 3),
             "camera_paper_ms_median": round(statistics.median(paper_ms), 3),
             "camera_metric_ms_median": round(statistics.median(metric_ms), 3),
-            "camera_metric_ratio": round(statistics.median(metric_ms) / ref, 3)}
+            "camera_metric_ratio": round(statistics.median(metric_ms) / ref, 3),
+            "camera_metric_unrefined_ms_median": round(statistics.median(unrefined_ms), 3)}
 
 
 def bench_lidar(n: int) -> dict:
