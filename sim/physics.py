@@ -411,11 +411,10 @@ class Scene:
             unseen(body)
             self.obstacle_ids[body] = f"limb {k}"
             rot = np.array(pb.getMatrixFromQuaternion(q)).reshape(3, 3)
-            # the bark once around the limb and twice as long along it: with the trunks'
-            # cells (2 m, four copies around) a 0.16 m limb's texture was stretched 16:1
-            # into streaks along it, no corner a tracker could follow along its length;
-            # smaller copies put its blotches under a pixel a few metres off, where
-            # TinyRenderer's nearest texel turns them into noise that shimmers as it moves
+            # the bark once around the limb and twice as long along it, blotches the
+            # trunks' size: with the trunks' cells (2 m, four copies around) a 0.16 m
+            # limb's texture was stretched 16:1 into streaks along it, no corner a tracker
+            # could follow along its length
             v, i, uv, n = _cylinder_mesh(limb.radius_m, limb.length_m, segments=8, caps=True,
                                          cell_m=LIMB_BARK_ASPECT * 2 * math.pi * limb.radius_m,
                                          copies_around=1)

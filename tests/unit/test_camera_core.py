@@ -158,6 +158,35 @@ def test_paper_mode_tracks_through_the_past_three_frames_with_three_lk_calls():
     assert np.median(c.last_features.flow_px) == pytest.approx(2.0, abs=0.1)
 
 
+@pytest.mark.parametrize("mode, lk_calls", [("paper", 1), ("foam", 2)])
+def test_foam_mode_refines_each_track_at_full_resolution_and_paper_mode_does_not(
+        monkeypatch, mode, lk_calls):
+    # GIVEN a texture shifted by a known sub-pixel step and a count of OpenCV's LK calls
+    c = core(f"camera.mode={mode}")
+    calls = []
+    lk = cv2.calcOpticalFlowPyrLK
+
+    def counting(*args, **kw):
+        calls.append(kw.get("maxLevel"))
+        return lk(*args, **kw)
+
+    monkeypatch.setattr(cv2, "calcOpticalFlowPyrLK", counting)
+    base = texture()
+    a = cv2.warpAffine(base, np.float32([[1, 0, -100], [0, 1, -100]]), (W, H))
+    b = cv2.warpAffine(base, np.float32([[1, 0, -102.3], [0, 1, -98.4]]), (W, H))
+    pts = np.array([[x, y] for x in range(100, 560, 40) for y in range(100, 400, 40)],
+                   np.float32)
+    # WHEN one step is tracked
+    nxt, ok = c._lk(a, b, pts)
+    # THEN paper mode calls the pyramid once (eq. 1 as the paper has it); foam mode adds a
+    # full-resolution pass (level 0) started where the pyramid landed
+    assert len(calls) == lk_calls
+    assert calls[-1] == (0 if mode == "foam" else 3)
+    # AND either way the shift is found to a twentieth of a pixel
+    shift = np.median(nxt[ok] - pts[ok], axis=0)
+    assert shift == pytest.approx([-2.3, 1.6], abs=0.05)
+
+
 def test_features_are_binned_by_bearing_like_the_lidar():
     # GIVEN features at columns that are 10 deg sectors' edges +- a pixel
     from foam_common.sectors import column_of_bearing
