@@ -8,8 +8,9 @@ as a pybullet ray from the camera's pose along its bearing; where the ray meets 
 or the ground 1.5-9 m away, the parallax that true point has between the two frames (the
 angle the two camera positions subtend at it) is set against the parallax the camera
 measured (``sqrt(2) sigma / rel_error``). Reported per surface (ground, trunk, limb by
-distance) as medians and deciles of measured / true. A ratio below 1 ranges the feature
-too far.
+distance) as medians and deciles of measured / true (a ratio below 1 ranges the feature
+too far), and how far the limb (the one hit, in a flight) was when the camera first had an
+obstacle feature on it.
 
 Without ``--flight``: the vehicle flies straight at 3 m/s, level, towards a limb crossing
 its way 12 m ahead, 0.25 m above it, with two trunks beside the way, until it hits it; for
@@ -48,6 +49,8 @@ class Parallax:
         width_px = int(cfg.sim.camera_resolution.split("x")[0])
         self.sigma = math.sqrt(2) * cfg.camera.feature_noise_px / focal_px(width_px, core.hfov)
         self.ratios: dict[str, list[float]] = {}
+        # per limb, the farthest it was when one of its features was an obstacle
+        self.limb_obstacle_at_m: dict[str, float] = {}
         self._seen: dict = {}
         self._original = camera_core.feature_depths
 
@@ -72,26 +75,35 @@ class Parallax:
         hits = pb.rayTestBatch([list(c1 + 0.05 * x) for x in d], [list(c1 + 30.0 * x) for x in d],
                                physicsClientId=self.ep.scene.cid)
         for i, h in enumerate(hits):
-            if h[0] < 0 or not fd.consistent[i] or age[i] < self.frames:
+            if h[0] < 0:
                 continue
             x = np.array(h[3])
             r = float(np.linalg.norm(x - c1))
+            name = self.ep.scene.obstacle_ids.get(h[0], "ground")
+            if fd.obstacle[i] and name.startswith("limb"):
+                self.limb_obstacle_at_m[name] = max(self.limb_obstacle_at_m.get(name, 0.0), r)
+            if not fd.consistent[i] or age[i] < self.frames:
+                continue
             u, v = x - c_old[i], x - c1
             true = math.acos(float(np.clip(u @ v / np.linalg.norm(u) / np.linalg.norm(v),
                                            -1.0, 1.0)))
             if not RANGE_M[0] <= r <= RANGE_M[1] or true < 0.005:
                 continue
-            kind = self.ep.scene.obstacle_ids.get(h[0], "ground").split()[0]
+            kind = name.split()[0]
             kind = {"cylinder": "trunk"}.get(kind, kind)
             if kind == "limb":
                 kind = f"limb at {min(int(r / 2) * 2, 8)}-{min(int(r / 2) * 2, 8) + 2} m"
             self.ratios.setdefault(kind, []).append(self.sigma / fd.rel_error[i] / true)
 
-    def summary(self) -> dict:
-        return {k: {"features": len(v), "median": round(float(np.median(v)), 2),
-                    "p10": round(float(np.percentile(v, 10)), 2),
-                    "p90": round(float(np.percentile(v, 90)), 2)}
-                for k, v in sorted(self.ratios.items())}
+    def summary(self, limb: str = "limb 0") -> dict:
+        """The ratios per surface, and how far ``limb`` was when the camera first had an
+        obstacle on it (0: never)."""
+        out: dict = {k: {"features": len(v), "median": round(float(np.median(v)), 2),
+                         "p10": round(float(np.percentile(v, 10)), 2),
+                         "p90": round(float(np.percentile(v, 90)), 2)}
+                     for k, v in sorted(self.ratios.items())}
+        out["limb_first_obstacle_at_m"] = round(self.limb_obstacle_at_m.get(limb, 0.0), 2)
+        return out
 
 
 def straight(overrides: list[str], limb_radius_m: float, texture: str) -> dict:
@@ -135,7 +147,8 @@ def flight(overrides: list[str], world_name: str, seed: int) -> dict:
 
     try:
         r = pipe.run(ep, tap=tap)
-        return {"outcome": r.outcome, "collided_with": r.collided_with, **measure.summary()}
+        hit = r.collided_with if r.collided_with.startswith("limb") else ""
+        return {"outcome": r.outcome, "collided_with": r.collided_with, **measure.summary(hit)}
     finally:
         measure.close()
         ep.close()
