@@ -7,7 +7,7 @@ Every camera frame, each consistent feature tracked over the full ``depth_frames
 as a pybullet ray from the camera's pose along its bearing; where the ray meets an obstacle
 or the ground 1.5-9 m away, the parallax that true point has between the two frames (the
 angle the two camera positions subtend at it) is set against the parallax the camera
-measured (``sqrt(2) sigma / rel_error``). Reported per surface (ground, trunk, limb by
+measured (the angle between the feature's two rays). Reported per surface (ground, trunk, limb by
 distance) as medians and deciles of measured / true (a ratio below 1 ranges the feature
 too far), and how far the limb (the one hit, in a flight) was when the camera first had an
 obstacle feature on it.
@@ -32,7 +32,6 @@ from report import report
 import services.camera.core as camera_core
 from foam_common.config import load_config, planner_preset
 from foam_common.messages import SectorOccupancy, VehicleState, VelocityCommand
-from foam_common.sectors import focal_px
 from services.camera.core import CameraCore, perceive_image
 from sim.episode import Episode
 from sim.inproc import Pipeline
@@ -46,8 +45,6 @@ class Parallax:
 
     def __init__(self, ep: Episode, core: CameraCore, cfg: Any) -> None:
         self.ep, self.core, self.frames = ep, core, cfg.camera.depth_frames
-        width_px = int(cfg.sim.camera_resolution.split("x")[0])
-        self.sigma = math.sqrt(2) * cfg.camera.feature_noise_px / focal_px(width_px, core.hfov)
         self.ratios: dict[str, list[float]] = {}
         # per limb, the farthest it was when one of its features was an obstacle
         self.limb_obstacle_at_m: dict[str, float] = {}
@@ -93,7 +90,7 @@ class Parallax:
             kind = {"cylinder": "trunk"}.get(kind, kind)
             if kind == "limb":
                 kind = f"limb at {min(int(r / 2) * 2, 8)}-{min(int(r / 2) * 2, 8) + 2} m"
-            self.ratios.setdefault(kind, []).append(self.sigma / fd.rel_error[i] / true)
+            self.ratios.setdefault(kind, []).append(float(fd.parallax_rad[i]) / true)
 
     def summary(self, limb: str = "limb 0") -> dict:
         """The ratios per surface, and how far ``limb`` was when the camera first had an
