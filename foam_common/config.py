@@ -239,6 +239,11 @@ class PlannerConfig:
                              "counts as known free beside the lidar's (off: the camera adds "
                              "obstacles, and its view flies the vehicle only once no lidar is "
                              "measuring; on, its parallax bounds let trunks through at 10 m/s)")
+    camera_obstacle_memory_s: float = opt(4.0, "foam planner: the metric camera's obstacles "
+                                          "count this long (the lidar's scans 1 s): it ranges "
+                                          "a thin limb only now and then, and a vehicle that "
+                                          "stopped before one sees no parallax", lo=0.0,
+                                          hi=60.0)
     lidar_only_speed_m_s: float = opt(3.0, "speed cap with the camera lost", lo=0.0, hi=30.0)
     camera_only_speed_m_s: float = opt(1.5, "speed cap with the lidar lost", lo=0.0, hi=30.0)
 

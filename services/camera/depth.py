@@ -106,44 +106,65 @@ def project_px(pc: np.ndarray, s: DepthSettings) -> tuple[np.ndarray, np.ndarray
                     axis=1), ahead
 
 
-def refine_rotation(d1: np.ndarray, d0: np.ndarray, b: np.ndarray,
-                    prior_rad: float = ROTATION_PRIOR_RAD) -> np.ndarray:
-    """The small rotation ``w`` (rad, world axes) that, applied to the old rays ``d0``,
-    best makes every feature's two rays and the baseline ``b`` coplanar (the epipolar
-    constraint with the translation known): ``b . (d1 x (d0 + w x d0)) = 0``, linear in
-    ``w``. A static scene's hundreds of features pin the rotation far better than a
-    state 33 ms old extrapolated to the frame (1-3 deg off in hard manoeuvres, as much as
-    the parallax itself); a prior of ``prior_rad`` keeps it near the attitude's, and two
-    reweighting passes drop features that do not fit (a mismatch, a moving thing)."""
-    scale = max(float(np.linalg.norm(b, axis=1).mean()), 1e-6) if len(b) else 1.0
+def _group_sums(values: np.ndarray, onehot: np.ndarray) -> np.ndarray:
+    """Per group (G, k) the sum of ``values`` (N, k) over its rows; ``onehot`` (G, N)."""
+    return onehot @ values
+
+
+def refine_rotations(d1: np.ndarray, d0: np.ndarray, b: np.ndarray, group: np.ndarray,
+                     prior_rad: float = ROTATION_PRIOR_RAD) -> np.ndarray:
+    """Per group of features (one old frame each), the small rotation ``w`` (rad, world
+    axes) that, applied to the old rays ``d0``, best makes every feature's two rays and the
+    baseline ``b`` coplanar (the epipolar constraint with the translation known):
+    ``b . (d1 x (d0 + w x d0)) = 0``, linear in ``w``. A static scene's hundreds of
+    features pin the rotation far better than a state 33 ms old extrapolated to the frame
+    (1-3 deg off in hard manoeuvres, as much as the parallax itself); a prior of
+    ``prior_rad`` keeps it near the attitude's, and two reweighting passes drop features
+    that do not fit (a mismatch, a moving thing). All groups are solved at once (one 3x3
+    system each); a group of fewer than ``MIN_FEATURES_FOR_ROTATION`` keeps the
+    attitude's rotation. Returns each feature's group's ``w`` (N, 3)."""
+    n = len(group)
+    _, gid, counts = np.unique(group, return_inverse=True, return_counts=True)
+    big = counts >= MIN_FEATURES_FOR_ROTATION
+    w_all = np.zeros((n, 3))
+    if not big.any():
+        return w_all
+    sel = big[gid]
+    compact = np.cumsum(big) - 1  # big groups numbered 0..G-1
+    gid, counts = compact[gid[sel]], counts[big]
+    d1, d0, b = d1[sel], d0[sel], b[sel]
+    onehot = (gid[None, :] == np.arange(len(counts))[:, None]).astype(np.float64)
+    scale = np.maximum(_group_sums(np.linalg.norm(b, axis=1)[:, None], onehot)[:, 0] / counts,
+                       1e-6)[gid]
     e0 = np.einsum("ni,ni->n", b, np.cross(d1, d0)) / scale
     g = (np.einsum("ni,ni->n", d1, d0)[:, None] * b -
-         np.einsum("ni,ni->n", b, d0)[:, None] * d1) / scale
-    w = np.zeros(3)
-    weight = np.ones(len(e0))
+         np.einsum("ni,ni->n", b, d0)[:, None] * d1) / scale[:, None]
+    outer = (g[:, :, None] * g[:, None, :]).reshape(-1, 9)
+    ge = g * e0[:, None]
+    prior = np.eye(3) / prior_rad ** 2 * 1e-4
+    # the middle of each group's sorted residuals (np.median's: the mean of two if even)
+    starts = np.cumsum(counts) - counts
+    lo, hi = starts + (counts - 1) // 2, starts + counts // 2
+    weight = np.ones(len(gid))
     for _ in range(3):
-        a = (g * weight[:, None]).T @ g + np.eye(3) / prior_rad ** 2 * 1e-4
-        w = np.linalg.solve(a, -(g * weight[:, None]).T @ e0)
-        r = np.abs(e0 + g @ w)
-        mad = float(np.median(r)) + 1e-9
-        weight = (r <= 3.0 * 1.4826 * mad).astype(float)
-    return w
+        a = _group_sums(outer * weight[:, None], onehot).reshape(-1, 3, 3) + prior
+        w = np.linalg.solve(a, -_group_sums(ge * weight[:, None], onehot)[:, :, None])[:, :, 0]
+        r = np.abs(e0 + np.einsum("ni,ni->n", g, w[gid]))
+        ordered = r[np.lexsort((r, gid))]
+        mad = (ordered[lo] + ordered[hi]) / 2 + 1e-9
+        weight = (r <= 3.0 * 1.4826 * mad[gid]).astype(float)
+    w_all[sel] = w[gid]
+    return w_all
 
 
 def _rotate_rays(d: np.ndarray, group: np.ndarray, d_ref: np.ndarray, b: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
-    """Correct each group's (one old frame's) rays by its :func:`refine_rotation`; the
-    corrected rays and each feature's correction ``w`` (N, 3)."""
-    out, w_all = d.copy(), np.zeros_like(d)
-    for k in np.unique(group):
-        sel = group == k
-        if sel.sum() < MIN_FEATURES_FOR_ROTATION:
-            continue
-        w = refine_rotation(d_ref[sel], d[sel], b[sel])
-        rotated = d[sel] + np.cross(w, d[sel])
-        out[sel] = rotated / np.linalg.norm(rotated, axis=1, keepdims=True)
-        w_all[sel] = w
-    return out, w_all
+    """Correct each group's (one old frame's) rays by its rotation
+    (:func:`refine_rotations`); the corrected rays and each feature's correction ``w``
+    (N, 3)."""
+    w_all = refine_rotations(d_ref, d, b, group)
+    rotated = d + np.cross(w_all, d)
+    return rotated / np.linalg.norm(rotated, axis=1, keepdims=True), w_all
 
 
 MIN_ACROSS = 0.05  # an edge this near parallel to its epipolar line: 20x the noise

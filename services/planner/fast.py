@@ -12,7 +12,8 @@ multirotor's dynamics instead of a wheeled robot's arcs:
    uncapped: an RPLIDAR S1 sees 40 m) is placed in the world with the pose the vehicle
    had when the scan was taken (at 10 m/s a 0.1 s old scan is 1 m behind), and a
    Euclidean distance field is computed once per scan over the returns of the scans of
-   the last ``SCAN_MEMORY_S``. The memory matters because the lidar tilts with the
+   the last ``SCAN_MEMORY_S`` (the metric camera's obstacles: ``camera_obstacle_memory_s``,
+   as it ranges a thin limb only now and then). The memory matters because the lidar tilts with the
    vehicle: accelerating at 7 m/s pitches the nose ~20 deg down and the beams ahead meet
    the ground 5 m out, so one scan alone neither sees the tree at 8 m nor the free
    space behind it, and judging by that scan alone made the vehicle brake, level off,
@@ -264,6 +265,8 @@ class FastPlanner:
         # far each bin saw free space, sensor)
         self._scans: deque[tuple[int, np.ndarray, np.ndarray, float, np.ndarray, str]] = \
             deque()
+        # the camera's obstacles once its scan is forgotten: (stamp, returns in the world)
+        self._camera_obstacles: deque[tuple[int, np.ndarray]] = deque()
         self._prev_course: float | None = None
         self._last_cmd: np.ndarray | None = None  # None: the vehicle keeps its velocity
         self._progress: deque[tuple[int, float]] = deque()
@@ -303,8 +306,14 @@ class FastPlanner:
             self._remember(p)
         newest = max(s[0] for s in self._scans)
         while newest - self._scans[0][0] > SCAN_MEMORY_S * 1e9:
-            self._scans.popleft()
-        self._field = DistanceField(np.concatenate([s[1] for s in self._scans]),
+            old = self._scans.popleft()
+            if old[5] == "camera" and len(old[1]):
+                self._camera_obstacles.append((old[0], old[1]))
+        while self._camera_obstacles and newest - self._camera_obstacles[0][0] > \
+                self.cfg.camera_obstacle_memory_s * 1e9:
+            self._camera_obstacles.popleft()
+        self._field = DistanceField(np.concatenate([s[1] for s in self._scans] +
+                                                   [c[1] for c in self._camera_obstacles]),
                                     self._scans[-1][2])
 
     def _remember(self, profile: SectorOccupancy) -> None:
@@ -455,7 +464,8 @@ class FastPlanner:
         returns themselves: at this range the field's 0.2 m cells cannot tell a move
         along a trunk from one into it."""
         ok = np.zeros(len(traj), bool)
-        pts = np.concatenate([s[1] for s in self._scans]) if self._scans else np.zeros((0, 2))
+        pts = np.concatenate([np.zeros((0, 2))] + [s[1] for s in self._scans] +
+                             [c[1] for c in self._camera_obstacles])
         d_pts = np.hypot(*(pts - pos).T)
         pts = pts[d_pts < WAY_OUT_RANGE_M]
         crawl = np.flatnonzero(np.hypot(v_cmd[:, 0], v_cmd[:, 1]) <= CREEP_M_S + 1e-9)

@@ -391,3 +391,20 @@ def test_beside_a_measuring_lidar_only_with_camera_frees_does_the_cameras_view_f
     q = fused_planner(f"planner.camera_frees={str(frees).lower()}")
     alone = q.step(T0, state(vel=(4.5, 0.0)), camera_profile([], seen_m=30.0), None)
     assert alone.command.speed_m_s > 1.0
+
+
+def test_the_cameras_obstacles_outlive_the_lidars_scans_by_their_own_memory():
+    # GIVEN a branch the camera ranged once 1.5 m ahead, then a hovering vehicle whose
+    # lidar (whose plane misses it) scans on at 10 Hz and whose camera, still, ranges nothing
+    p = fused_planner("planner.camera_obstacle_memory_s=4")
+    p.step(T0, state(), camera_profile([(1.5, 0.0, 0.1)]), lidar([]))
+
+    def branch_distance_at(t_s: float) -> float:
+        stamp = T0 + int(t_s * 1e9)
+        p.step(stamp, state(stamp), None, lidar([], stamp=stamp))
+        return float(p.fast._field.at(np.array([[1.4, 0.0]]))[0])
+
+    # THEN it is still an obstacle 3 s on (the lidar's own scans count 1 s) ...
+    assert [branch_distance_at(t / 10) for t in range(1, 31)][-1] < 0.2
+    # ... and forgotten after the camera's memory
+    assert [branch_distance_at(t / 10) for t in range(31, 46)][-1] > 1.0
