@@ -112,18 +112,6 @@ class CameraConfig:
     metric_depth: bool | None = opt(None, "depth of each feature from its parallax over the "
                                     "vehicle's own motion (auto: foam)")
     depth_frames: int = opt(8, "frames a feature's parallax is measured over", lo=2, hi=30)
-    edge_depth: bool | None = opt(None, "a feature on an edge (its window's gradients one-"
-                                  "directional) is ranged by its motion across the edge only: "
-                                  "along a thin limb the tracker follows the background "
-                                  "(auto: foam)")
-    max_edge_features: int = opt(100, "edge tracks (edge_depth): detected on edges near "
-                                 "the horizon, ranged across the edge, kept out of eq. 1",
-                                 lo=0, hi=5000)
-    edge_band_deg: float = opt(10.0, "edge tracks are detected this near the horizon",
-                               lo=0.0, hi=90.0)
-    edge_eigen_ratio: float = opt(0.25, "a feature is on an edge when its window's smaller "
-                                  "structure-tensor eigenvalue is below this share of the "
-                                  "larger", lo=0.0, hi=1.0)
     feature_noise_px: float = opt(0.5, "1-sigma error of a tracked feature's position, for "
                                   "the depth's confidence", lo=0.01, hi=20.0)
     depth_max_rel_error: float = opt(0.15, "a depth less certain than this (1 sigma, relative) "

@@ -62,7 +62,6 @@ REPLENISH_BELOW_FRACTION = 0.5  # ... or at once when fewer than half the wanted
 LK_MAX_ERROR = 30.0  # LK residual above this: a lost feature
 CORRIDOR_HALF_WIDTH_M = 0.7  # a sector's free distance: the lidar's default corridor
 AGREE_SHARE = 0.15  # a track's successive depth estimates agree within this share
-EDGE_CANNY_LOW, EDGE_CANNY_HIGH = 40, 120  # an edge: Canny's hysteresis thresholds
 
 
 @dataclass(frozen=True)
@@ -72,33 +71,6 @@ class FeatureFlow:
     points_px: np.ndarray  # (N, 2) current positions (u right, v down)
     flow_px: np.ndarray  # (N,) per-frame flow magnitude used in eq. 1
     sector: np.ndarray  # (N,) sector index of each feature
-
-
-def structure_tensor(frame: np.ndarray, pts: np.ndarray, window_px: int
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """Per point (N, 2): the unit direction of the strongest gradient in the
-    ``window_px`` square around it (N, 2) and the structure tensor's smaller eigenvalue
-    over its larger (N,; 1 for a corner, 0 for a straight edge or a blank)."""
-    n = len(pts)
-    if n == 0:
-        return np.empty((0, 2)), np.empty(0)
-    h, w = frame.shape
-    half = window_px // 2
-    # a (window + 2) square per point, clamped inside the image: central differences
-    # over it give the window's gradients
-    off = np.arange(-half - 1, half + 2)
-    cu = np.clip(np.rint(pts[:, 0]).astype(np.int64), half + 1, w - half - 2)
-    cv = np.clip(np.rint(pts[:, 1]).astype(np.int64), half + 1, h - half - 2)
-    patch = frame[(cv[:, None] + off)[:, :, None], (cu[:, None] + off)[:, None, :]
-                  ].astype(np.float32)
-    gx = (patch[:, 1:-1, 2:] - patch[:, 1:-1, :-2]).reshape(n, -1)
-    gy = (patch[:, 2:, 1:-1] - patch[:, :-2, 1:-1]).reshape(n, -1)
-    a, b, c = (gx * gx).sum(1), (gx * gy).sum(1), (gy * gy).sum(1)
-    mean, dev = (a + c) / 2, np.hypot((a - c) / 2, b)
-    ratio = np.divide(mean - dev, mean + dev, out=np.zeros(n, np.float64),
-                      where=mean + dev > 0)
-    theta = 0.5 * np.arctan2(2 * b, a - c)
-    return np.stack([np.cos(theta), np.sin(theta)], axis=1), ratio
 
 
 class CameraCore:
@@ -113,12 +85,6 @@ class CameraCore:
         self.band = resolve_switch(cfg.horizon_band, cfg.mode)
         # depth needs tracks that live longer than one frame: only with track_features
         self.metric = resolve_switch(cfg.metric_depth, cfg.mode) and self.track
-        self.edge_depth = resolve_switch(cfg.edge_depth, cfg.mode)
-        # tracks on edges as well as corners: only ranged across the edge (edge_depth)
-        self.edge_features = self.edge_depth and self.metric
-        # the window whose gradients decide a track's position: the refinement's, if any
-        self._edge_window_px = cfg.lk_refine_px if resolve_switch(cfg.lk_refine, cfg.mode) \
-            else cfg.lk_window_px
         # positions kept per track (newest last): eq. 1's span, or the parallax's
         self._n_hist = max(cfg.flow_frames, cfg.depth_frames if self.metric else 0) + 1
         self._rays = corridor_rays(self.m, self.hfov)
@@ -143,7 +109,6 @@ class CameraCore:
         # agreed with the one before (a mismatch or a feature sliding along an edge jumps)
         self._point = np.full((0, 3), np.nan)
         self._agree = np.empty(0, np.int32)
-        self._edge = np.empty(0, bool)  # per track: detected on an edge, not a corner
         self._live = np.empty(0, np.int64)  # tracks used in the current frame
         # per frame, newest last: the camera's rotation to ENU and its position (NaN: the
         # frame had no pose)
@@ -197,18 +162,15 @@ class CameraCore:
         return np.stack([a * (1 + x * x), a * x * y], axis=1)
 
     def in_band(self, pts: np.ndarray, shape: tuple[int, int], hfov_rad: float,
-                roll_rad: float, pitch_rad: float, below_deg: float | None = None,
-                above_deg: float | None = None) -> np.ndarray:
-        """Features near the horizon (pitch positive = nose down, FLU); by default in
-        the ``band_below_deg`` / ``band_above_deg`` band."""
+                roll_rad: float, pitch_rad: float) -> np.ndarray:
+        """Features near the horizon (pitch positive = nose down, FLU)."""
         h, w = shape
         f = focal_px(w, hfov_rad)
         cx, cy = (w - 1) / 2, (h - 1) / 2
         v_horizon = cy - f * math.tan(pitch_rad) - (pts[:, 0] - cx) * math.tan(roll_rad)
         below = np.arctan2(pts[:, 1] - v_horizon, f)  # positive below the horizon
-        below_deg = self.cfg.band_below_deg if below_deg is None else below_deg
-        above_deg = self.cfg.band_above_deg if above_deg is None else above_deg
-        return (below <= math.radians(below_deg)) & (-below <= math.radians(above_deg))
+        return (below <= math.radians(self.cfg.band_below_deg)) & \
+               (-below <= math.radians(self.cfg.band_above_deg))
 
     # ------------------------------------------------------------ flow per mode
 
@@ -228,8 +190,7 @@ class CameraCore:
         disp = (pts - cur) / steps  # mean forward displacement per frame
         return pts[ok], disp[ok]
 
-    def _flow_tracked(self, frame: np.ndarray, roll_rad: float, pitch_rad: float
-                      ) -> tuple[np.ndarray, np.ndarray]:
+    def _flow_tracked(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.cfg
         n_hist = self._n_hist
         if self._frames and len(self._tracks):
@@ -237,8 +198,7 @@ class CameraCore:
             nxt, ok = self._lk(prev_img, frame, self._tracks[:, -1])
             self._tracks = np.concatenate([self._tracks[:, 1:], nxt[:, None]], axis=1)[ok]
             self._age = np.minimum(self._age[ok] + 1, n_hist - 1)
-            self._point, self._agree, self._edge = self._point[ok], self._agree[ok], \
-                self._edge[ok]
+            self._point, self._agree = self._point[ok], self._agree[ok]
         want = cfg.max_corners
         if (self._frame_index % REPLENISH_EVERY_FRAMES == 0
                 or len(self._tracks) < REPLENISH_BELOW_FRACTION * want):
@@ -247,65 +207,18 @@ class CameraCore:
                 mask = np.full(frame.shape, 255, np.uint8)
                 for u, v in self._tracks[:, -1].astype(np.int32):
                     cv2.circle(mask, (int(u), int(v)), int(cfg.min_distance_px), 0, -1)
-            corners = int((~self._edge).sum())
-            self._add_tracks(self._detect(frame, mask, max(0, want - corners)), False)
-            if self.edge_features and cfg.max_edge_features:
-                if mask is None:
-                    mask = np.full(frame.shape, 255, np.uint8)
-                for u, v in self._tracks[:, -1].astype(np.int32):
-                    cv2.circle(mask, (int(u), int(v)), int(cfg.min_distance_px), 0, -1)
-                edges = int(self._edge.sum())
-                self._add_tracks(self._detect_edges(frame, mask, cfg.max_edge_features - edges,
-                                                    roll_rad, pitch_rad), True)
+            new = self._detect(frame, mask, max(0, want - len(self._tracks)))
+            if len(new):
+                hist = np.repeat(new[:, None, :], n_hist, axis=1)
+                self._tracks = np.concatenate([self._tracks, hist.astype(np.float32)])
+                self._age = np.concatenate([self._age, np.zeros(len(new), np.int32)])
+                self._point = np.concatenate([self._point, np.full((len(new), 3), np.nan)])
+                self._agree = np.concatenate([self._agree, np.zeros(len(new), np.int32)])
         self._live = np.flatnonzero(self._age > 0)
-        flow_tracks = self._live[~self._edge[self._live]]  # eq. 1: corners only
-        pts = self._tracks[flow_tracks, -1]
-        age = np.minimum(self._age[flow_tracks], cfg.flow_frames)  # eq. 1's span
-        first = self._tracks[flow_tracks, n_hist - 1 - age]  # position `age` frames ago
+        pts = self._tracks[self._live, -1]
+        age = np.minimum(self._age[self._live], cfg.flow_frames)  # eq. 1's span
+        first = self._tracks[self._live, n_hist - 1 - age]  # position `age` frames ago
         return pts, (pts - first) / age[:, None]
-
-    def _add_tracks(self, new: np.ndarray, edge: bool) -> None:
-        if not len(new):
-            return
-        hist = np.repeat(new[:, None, :], self._n_hist, axis=1)
-        self._tracks = np.concatenate([self._tracks, hist.astype(np.float32)])
-        self._age = np.concatenate([self._age, np.zeros(len(new), np.int32)])
-        self._point = np.concatenate([self._point, np.full((len(new), 3), np.nan)])
-        self._agree = np.concatenate([self._agree, np.zeros(len(new), np.int32)])
-        self._edge = np.concatenate([self._edge, np.full(len(new), edge)])
-
-    def _detect_edges(self, frame: np.ndarray, mask: np.ndarray, n: int, roll_rad: float,
-                      pitch_rad: float) -> np.ndarray:
-        """Up to ``n`` points on straight edges near the horizon, one per
-        ``min_distance_px`` cell (its strongest gradient), where ``mask`` allows: a thin
-        limb at 320x240 has no corner of its own, only edges (and junctions with the trunks
-        behind it, which move with neither)."""
-        if n <= 0:
-            return np.empty((0, 2), np.float32)
-        cfg = self.cfg
-        ys, xs = np.nonzero((cv2.Canny(frame, EDGE_CANNY_LOW, EDGE_CANNY_HIGH) > 0) &
-                            (mask > 0))
-        if not len(xs):
-            return np.empty((0, 2), np.float32)
-        pts = np.stack([xs, ys], axis=1).astype(np.float32)
-        band = self.in_band(pts, frame.shape, self.hfov, roll_rad, pitch_rad,
-                            cfg.edge_band_deg, cfg.edge_band_deg)
-        pts = pts[band]
-        f = frame.astype(np.int16)
-        u, v = pts[:, 0].astype(np.int64), pts[:, 1].astype(np.int64)
-        h, w = frame.shape
-        gx = f[v, np.minimum(u + 1, w - 1)] - f[v, np.maximum(u - 1, 0)]
-        gy = f[np.minimum(v + 1, h - 1), u] - f[np.maximum(v - 1, 0), u]
-        strength = np.hypot(gx, gy)
-        cell = int(cfg.min_distance_px)
-        key = (v // cell) * (w // cell + 1) + u // cell
-        order = np.lexsort((-strength, key))  # by cell, strongest first
-        _, first = np.unique(key[order], return_index=True)
-        pick = order[first]
-        _, ratio = structure_tensor(frame, pts[pick], self._edge_window_px)
-        pick = pick[ratio < cfg.edge_eigen_ratio]  # corners are the corner detector's
-        pick = pick[np.argsort(-strength[pick])[:n]]
-        return pts[pick]
 
     # ------------------------------------------------------------ entry point
 
@@ -328,14 +241,13 @@ class CameraCore:
             return None
         dt_s = (stamp_ns - self._frames[-1][1]) / NS_PER_S if self._frames else 0.0
 
-        pts, disp = self._flow_tracked(frame, roll_rad, pitch_rad) if self.track else \
-            self._flow_paper(frame)
+        pts, disp = self._flow_tracked(frame) if self.track else self._flow_paper(frame)
         self._frames.append((frame, stamp_ns))
         self._cam_r.append(camera_matrix_enu(pose) if pose else np.full((3, 3), np.nan))
         self._cam_c.append(pose.position_enu_m if pose else np.full(3, np.nan))
         self._frame_index += 1
         settings = self._settings(frame.shape, hfov)
-        depth = self._depth(frame, pose, settings) if self.metric else None
+        depth = self._depth(pose, settings) if self.metric else None
 
         if self.derotate and len(pts) and dt_s > 0:
             disp = disp - self.rotation_flow_px(pts, frame.shape, hfov, yaw_rate_rad_s, dt_s)
@@ -359,8 +271,7 @@ class CameraCore:
             seen_below_rad=math.radians(cfg.band_below_deg),
             seen_above_rad=math.radians(cfg.seen_above_deg))
 
-    def _depth(self, frame: np.ndarray, now: Pose | None, s: DepthSettings
-               ) -> FeatureDepth | None:
+    def _depth(self, now: Pose | None, s: DepthSettings) -> FeatureDepth | None:
         """Each live track's depth from its parallax since the oldest frame it was seen in
         (at most ``depth_frames``) with a pose; None without a pose now."""
         self.last_depth = None
@@ -379,15 +290,10 @@ class CameraCore:
         tracks = self._tracks[self._live[use]]
         age, mid_age = age[use], mid_age[use]
         rows = np.arange(len(age))
-        edge_normal = None
-        if self.edge_depth:
-            normal, ratio = structure_tensor(frame, tracks[:, -1], self._edge_window_px)
-            edge_normal = np.where((ratio < cfg.edge_eigen_ratio)[:, None], normal, np.nan)
         fd = feature_depths(
             tracks[:, -1], tracks[rows, n_hist - 1 - age], tracks[rows, n_hist - 1 - mid_age],
             now, cam_r[last - age], cam_c[last - age], cam_r[last - mid_age],
-            cam_c[last - mid_age], s, old_group=age, mid_group=mid_age,
-            edge_normal_px=edge_normal)
+            cam_c[last - mid_age], s, old_group=age, mid_group=mid_age)
         # an obstacle only once successive estimates agree
         idx = self._live[use]
         jump = np.linalg.norm(fd.point_enu_m - self._point[idx], axis=1)  # NaN: no pair

@@ -82,7 +82,6 @@ class FeatureDepth:
     point_enu_m: np.ndarray  # (N, 3) metric ones' world point (NaN otherwise)
     pixel_px: np.ndarray  # (N, 2) where each feature is in the current frame
     parallax_rad: np.ndarray  # the angle between its two rays (negative: diverging)
-    edge: np.ndarray  # bool: ranged by its motion across an edge only
 
 
 def camera_matrix_enu(pose: Pose) -> np.ndarray:
@@ -104,11 +103,6 @@ def project_px(pc: np.ndarray, s: DepthSettings) -> tuple[np.ndarray, np.ndarray
     z = np.where(ahead, pc[:, 2], 1.0)
     return np.stack([s.cx_px + s.focal_px * pc[:, 0] / z, s.cy_px + s.focal_px * pc[:, 1] / z],
                     axis=1), ahead
-
-
-def _group_sums(values: np.ndarray, onehot: np.ndarray) -> np.ndarray:
-    """Per group (G, k) the sum of ``values`` (N, k) over its rows; ``onehot`` (G, N)."""
-    return onehot @ values
 
 
 def refine_rotations(d1: np.ndarray, d0: np.ndarray, b: np.ndarray, group: np.ndarray,
@@ -133,9 +127,9 @@ def refine_rotations(d1: np.ndarray, d0: np.ndarray, b: np.ndarray, group: np.nd
     compact = np.cumsum(big) - 1  # big groups numbered 0..G-1
     gid, counts = compact[gid[sel]], counts[big]
     d1, d0, b = d1[sel], d0[sel], b[sel]
+    # (G, N): a group's sums are one matrix product
     onehot = (gid[None, :] == np.arange(len(counts))[:, None]).astype(np.float64)
-    scale = np.maximum(_group_sums(np.linalg.norm(b, axis=1)[:, None], onehot)[:, 0] / counts,
-                       1e-6)[gid]
+    scale = np.maximum(onehot @ np.linalg.norm(b, axis=1) / counts, 1e-6)[gid]
     e0 = np.einsum("ni,ni->n", b, np.cross(d1, d0)) / scale
     g = (np.einsum("ni,ni->n", d1, d0)[:, None] * b -
          np.einsum("ni,ni->n", b, d0)[:, None] * d1) / scale[:, None]
@@ -147,8 +141,8 @@ def refine_rotations(d1: np.ndarray, d0: np.ndarray, b: np.ndarray, group: np.nd
     lo, hi = starts + (counts - 1) // 2, starts + counts // 2
     weight = np.ones(len(gid))
     for _ in range(3):
-        a = _group_sums(outer * weight[:, None], onehot).reshape(-1, 3, 3) + prior
-        w = np.linalg.solve(a, -_group_sums(ge * weight[:, None], onehot)[:, :, None])[:, :, 0]
+        a = (onehot @ (outer * weight[:, None])).reshape(-1, 3, 3) + prior
+        w = np.linalg.solve(a, -(onehot @ (ge * weight[:, None]))[:, :, None])[:, :, 0]
         r = np.abs(e0 + np.einsum("ni,ni->n", g, w[gid]))
         ordered = r[np.lexsort((r, gid))]
         mad = (ordered[lo] + ordered[hi]) / 2 + 1e-9
@@ -165,46 +159,6 @@ def _rotate_rays(d: np.ndarray, group: np.ndarray, d_ref: np.ndarray, b: np.ndar
     w_all = refine_rotations(d_ref, d, b, group)
     rotated = d + np.cross(w_all, d)
     return rotated / np.linalg.norm(rotated, axis=1, keepdims=True), w_all
-
-
-MIN_ACROSS = 0.05  # an edge this near parallel to its epipolar line: 20x the noise
-
-
-def slide_along_edges(now_px: np.ndarray, d0: np.ndarray, r_now: np.ndarray, t: np.ndarray,
-                      normal_px: np.ndarray, s: DepthSettings
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """The old rays of features on an edge, slid along the edge onto the epipolar line.
-
-    On an edge a tracker measures only the motion across it; along it the window's other
-    content decides (on a thin limb, the background around it). But the feature's true
-    old position lies on the edge's line and on the epipolar line through its current
-    position and the focus of expansion: where the two meet. The motion across the edge
-    is the parallax times ``|n . e|`` (``n`` the edge's normal, ``e`` the epipolar
-    direction), so its noise is ``sigma / |n . e|``: an edge along its epipolar line says
-    nothing. ``normal_px``: unit edge normals (N, 2), NaN for a corner (left as is).
-    Returns the rays (N, 3) and ``|n . e|`` (N,; 1 for a corner)."""
-    n = len(now_px)
-    edge = np.isfinite(normal_px[:, 0])
-    across = np.ones(n)
-    if not edge.any():
-        return d0, across
-    q0, ahead = project_px(d0 @ r_now, s)  # the old rays in the current camera's pixels
-    tc = t @ r_now  # the motion since, in camera axes: its image is the epipole
-    epipole = np.stack([s.focal_px * tc[:, 0] + s.cx_px * tc[:, 2],
-                        s.focal_px * tc[:, 1] + s.cy_px * tc[:, 2], tc[:, 2]], axis=1)
-    line = np.cross(epipole, np.column_stack([now_px, np.ones(n)]))  # a u + b v + c = 0
-    norm = np.maximum(np.hypot(line[:, 0], line[:, 1]), 1e-12)
-    along = np.stack([-normal_px[:, 1], normal_px[:, 0]], axis=1)  # the edge's direction
-    denom = line[:, 0] * along[:, 0] + line[:, 1] * along[:, 1]
-    across = np.where(edge, np.abs(denom) / norm, 1.0)
-    slide = edge & ahead & (across >= MIN_ACROSS)
-    k = -(line[:, 0] * q0[:, 0] + line[:, 1] * q0[:, 1] + line[:, 2]) / \
-        np.where(slide, denom, 1.0)
-    q = q0 + np.where(slide, k, 0.0)[:, None] * along
-    ray = np.column_stack([(q - [s.cx_px, s.cy_px]) / s.focal_px, np.ones(n)]) @ r_now.T
-    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
-    return np.where(slide[:, None], ray, d0), np.where(edge, np.maximum(across, MIN_ACROSS),
-                                                        1.0)
 
 
 def looming_ranges(now_px: np.ndarray, d0: np.ndarray, r_now: np.ndarray, t: np.ndarray,
@@ -259,16 +213,12 @@ def looming_ranges(now_px: np.ndarray, d0: np.ndarray, r_now: np.ndarray, t: np.
 def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
                    now: Pose, r_old: np.ndarray, c_old: np.ndarray, r_mid: np.ndarray,
                    c_mid: np.ndarray, s: DepthSettings, old_group: np.ndarray | None = None,
-                   mid_group: np.ndarray | None = None,
-                   edge_normal_px: np.ndarray | None = None) -> FeatureDepth:
+                   mid_group: np.ndarray | None = None) -> FeatureDepth:
     """Triangulate features (N,) seen at ``old_px`` from cameras ``r_old`` (N, 3, 3,
     :func:`camera_matrix_enu`) at ``c_old`` (N, 3) and at ``now_px`` from ``now``; the
     same features in a frame between (``mid_px`` from ``r_mid``, ``c_mid``) check it.
     ``old_group``/``mid_group``: which frame each feature's old/mid view is from; given,
-    each frame's rotation is refined from the features (:func:`refine_rotation`).
-    ``edge_normal_px`` (N, 2): features on an edge, their unit normal in the current image
-    (NaN: a corner); each is ranged by its motion across the edge
-    (:func:`slide_along_edges`)."""
+    each frame's rotation is refined from the features (:func:`refine_rotations`)."""
     r_now = camera_matrix_enu(now)
     d1 = rays_enu(now_px, s, r_now)
     d0 = rays_enu(old_px, s, r_old)
@@ -276,9 +226,6 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
     b = c_old - c1  # the old camera seen from the new one
     if old_group is not None:
         d0, _ = _rotate_rays(d0, old_group, d1, b)
-    normal = np.full((len(now_px), 2), np.nan) if edge_normal_px is None else edge_normal_px
-    edge = np.isfinite(normal[:, 0])
-    d0, across = slide_along_edges(now_px, d0, r_now, c1 - c_old, normal, s)
     # closest points of the rays c1 + l1 d1 and c_old + l0 d0 (unit d: det = sin^2 alpha)
     cos_a = np.clip(np.einsum("ni,ni->n", d0, d1), -1.0, 1.0)
     det = np.maximum(1.0 - cos_a * cos_a, 1e-12)
@@ -288,7 +235,7 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
     l0 = (cos_a * bd1 - bd0) / det
     alpha = np.arccos(cos_a)
     b_perp = np.linalg.norm(np.cross(b, d1), axis=1)
-    sigma = s.noise_px / s.focal_px / across  # per feature: an edge's across it
+    sigma = s.noise_px / s.focal_px
     moved = b_perp > MIN_BASELINE_M
     converging = (l1 > 0) & (l0 > 0)
     signed = np.where(converging, alpha, -alpha)
@@ -314,10 +261,7 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
             rel_mid = rel_mid - np.cross(w_mid, rel_mid)
         # world -> mid camera (R^T)
         uv, ahead = project_px(np.einsum("nji,nj->ni", r_mid, rel_mid), s)
-        miss = uv - mid_px
-        # an edge's feature is only placed across the edge
-        err = np.where(edge, np.abs(np.nan_to_num(np.einsum("ni,ni->n", miss, normal))),
-                       np.hypot(miss[:, 0], miss[:, 1]))
+        err = np.hypot(uv[:, 0] - mid_px[:, 0], uv[:, 1] - mid_px[:, 1])
         bad = metric & (~ahead | (err > s.consistency_px))
         metric &= ~bad
         consistent &= ~bad
@@ -331,7 +275,7 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
     obstacle = metric & (np.abs(np.nan_to_num(height, nan=np.inf)) <= s.obstacle_band_m)
     point = np.where(metric[:, None], c1 + np.where(metric, l1, 0.0)[:, None] * d1, np.nan)
     return FeatureDepth(metric, consistent, obstacle, bearing, elevation, rng, lower, height,
-                        rel, point, now_px, signed, edge)
+                        rel, point, now_px, signed)
 
 
 def polar_profile(fd: FeatureDepth, s: DepthSettings, bins: int, hfov_rad: float,

@@ -196,35 +196,3 @@ def test_features_are_binned_by_bearing_like_the_lidar():
     # (equal columns would have put the centre sector's edge at 284.4 px: 6.3 deg, not 5)
     assert u5 - 4 * W / 9 > 5
     assert focal_px(W, fov) == pytest.approx(320.0)
-
-
-def test_the_structure_tensor_tells_an_edge_from_a_corner():
-    # GIVEN a dark horizontal bar 8 px thick on a white sky, and a dark square
-    from services.camera.core import structure_tensor
-    img = np.full((H, W), 230, np.uint8)
-    img[200:208, 100:500] = 40
-    img[300:340, 300:340] = 40
-    pts = np.array([[250.0, 200.0], [250.0, 207.0], [300.0, 300.0], [50.0, 50.0]])
-    normal, ratio = structure_tensor(img, pts, 7)
-    # THEN the bar's edges are edges, their normal vertical; the square's corner a corner;
-    # the blank sky neither (no gradient: ratio 0)
-    assert ratio[0] < 0.05 and ratio[1] < 0.05
-    assert np.abs(normal[:2, 1]) == pytest.approx([1.0, 1.0], abs=1e-6)
-    assert ratio[2] > 0.5
-    assert ratio[3] == 0.0
-
-
-def test_edge_tracks_are_detected_on_a_thin_bar_and_kept_out_of_eq1():
-    # GIVEN a thin dark bar at the horizon over a textured scene, moving up a pixel a frame
-    c = core("camera.mode=foam", "camera.horizon_band=false")
-    base = texture()
-    base[330:336, 150:650] = 20  # 6 px: no corner of its own but at its ends
-    for k in range(5):
-        m = np.float32([[1, 0, -100], [0, 1, -100 + k]])
-        c.process(cv2.warpAffine(base, m, (W, H)), k * 33_333_333)
-    # THEN edge tracks sit on the bar's edges, and eq. 1's features are the corners alone
-    edges = c._tracks[c._edge, -1]
-    # (the bar's rows 330-336 are 234-240 in the last frame: its edges at ~233.5 and ~239.5)
-    on_bar = (np.abs(edges[:, 1] - 236.5) < 5) & (edges[:, 0] > 50) & (edges[:, 0] < 550)
-    assert on_bar.sum() >= 10
-    assert len(c.last_features.points_px) == int((~c._edge[c._live]).sum())

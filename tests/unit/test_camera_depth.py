@@ -11,7 +11,6 @@ from foam_common.config import load_config
 from foam_common.frames import Pose
 from services.camera.core import CameraCore
 from services.camera.depth import (
-    MIN_ACROSS,
     DepthSettings,
     camera_matrix_enu,
     feature_depths,
@@ -149,50 +148,3 @@ def test_a_patch_at_the_focus_of_expansion_is_ranged_by_its_looming():
     # THEN parallax alone ranges few of them, the looming most, to a few per cent
     assert loom.metric.sum() > plain.metric.sum() + 10
     np.testing.assert_allclose(loom.range_m[loom.metric], true[loom.metric], rtol=0.05)
-
-
-def test_an_edge_feature_is_ranged_by_its_motion_across_the_edge_alone():
-    """A limb 0.3 m above the camera crossing the way 4 m ahead, seen off to the side: the
-    tracker followed the background along it, so each old position slid along the limb.
-    As a corner that reads too far (or diverges); slid back along the edge onto the
-    epipolar line, it is ranged right, with the noise of the motion across the edge."""
-    ys = np.linspace(-3.0, 3.0, 13)
-    pts = np.stack([np.full_like(ys, 14.0), ys, np.full_like(ys, 2.3)], axis=1)
-    px, now, r_old, c_old, r_mid, c_mid = flight(pts, 10.0, 1.2)
-    # the old view 40 % of the way back towards where the point would be at infinity
-    # (the far background's motion), along the limb (horizontal in the image)
-    old = px[1].copy()
-    old[:, 0] += 0.4 * (px[0][:, 0] - old[:, 0])
-    mid = px[2].copy()
-    mid[:, 0] += 0.2 * (px[0][:, 0] - mid[:, 0])
-    true = np.linalg.norm(pts - now.position_enu_m, axis=1)
-    side = np.abs(ys) >= 1.0  # off the focus of expansion, where the limb has parallax
-    as_corner = feature_depths(px[0], old, mid, now, r_old, c_old, r_mid, c_mid, S)
-    assert not (as_corner.metric[side] &
-                (np.abs(as_corner.range_m[side] / true[side] - 1) < 0.15)).any()
-    normal = np.tile([0.0, 1.0], (len(pts), 1))  # a horizontal edge: its normal is vertical
-    as_edge = feature_depths(px[0], old, mid, now, r_old, c_old, r_mid, c_mid, S,
-                             edge_normal_px=normal)
-    metric = as_edge.metric
-    assert as_edge.edge.all() and (metric & side).sum() >= 4
-    np.testing.assert_allclose(as_edge.range_m[metric], true[metric], rtol=1e-6)
-    # the motion across the edge is only its vertical share: against a corner tracked
-    # right, the noise grows by as much
-    tracked_right = feature_depths(px[0], px[1], px[2], now, r_old, c_old, r_mid, c_mid, S)
-    across = np.abs(px[0][:, 1] - px[1][:, 1]) / np.hypot(*(px[0] - px[1]).T)
-    np.testing.assert_allclose(as_edge.rel_error / tracked_right.rel_error, 1 / across,
-                               rtol=0.01)
-
-
-def test_an_edge_along_its_epipolar_line_says_nothing():
-    pts = np.array([[16.0, 3.0, 2.3]])
-    px, now, r_old, c_old, r_mid, c_mid = flight(pts, 10.0, 1.2)
-    along = (px[0] - px[1]) / np.linalg.norm(px[0] - px[1])
-    normal = np.array([[-along[0, 1], along[0, 0]]])  # the edge runs along the parallax
-    fd = feature_depths(px[0], px[1], px[2], now, r_old, c_old, r_mid, c_mid, S,
-                        edge_normal_px=normal)
-    corner = feature_depths(px[0], px[1], px[2], now, r_old, c_old, r_mid, c_mid, S)
-    assert corner.metric[0] and not fd.metric[0]
-    assert fd.rel_error[0] >= 0.99 * corner.rel_error[0] / MIN_ACROSS
-    # its free view: a shorter bound than the same feature as a corner
-    assert fd.lower_bound_m[0] < 0.6 * corner.lower_bound_m[0]
