@@ -312,9 +312,13 @@ class FastPlanner:
         while self._camera_obstacles and newest - self._camera_obstacles[0][0] > \
                 self.cfg.camera_obstacle_memory_s * 1e9:
             self._camera_obstacles.popleft()
-        self._field = DistanceField(np.concatenate([s[1] for s in self._scans] +
-                                                   [c[1] for c in self._camera_obstacles]),
-                                    self._scans[-1][2])
+        self._field = DistanceField(self._returns(), self._scans[-1][2])
+
+    def _returns(self) -> np.ndarray:
+        """Every remembered obstacle point in the world (N, 2): the scans' returns and the
+        camera's older obstacles."""
+        return np.concatenate([np.zeros((0, 2))] + [s[1] for s in self._scans] +
+                              [c[1] for c in self._camera_obstacles])
 
     def _remember(self, profile: SectorOccupancy) -> None:
         x, y, yaw = self._pose_at(profile.stamp_ns)
@@ -464,8 +468,7 @@ class FastPlanner:
         returns themselves: at this range the field's 0.2 m cells cannot tell a move
         along a trunk from one into it."""
         ok = np.zeros(len(traj), bool)
-        pts = np.concatenate([np.zeros((0, 2))] + [s[1] for s in self._scans] +
-                             [c[1] for c in self._camera_obstacles])
+        pts = self._returns()
         d_pts = np.hypot(*(pts - pos).T)
         pts = pts[d_pts < WAY_OUT_RANGE_M]
         crawl = np.flatnonzero(np.hypot(v_cmd[:, 0], v_cmd[:, 1]) <= CREEP_M_S + 1e-9)

@@ -148,3 +148,28 @@ def test_a_patch_at_the_focus_of_expansion_is_ranged_by_its_looming():
     # THEN parallax alone ranges few of them, the looming most, to a few per cent
     assert loom.metric.sum() > plain.metric.sum() + 10
     np.testing.assert_allclose(loom.range_m[loom.metric], true[loom.metric], rtol=0.05)
+
+
+def test_the_rotation_fits_of_several_old_frames_at_once_equal_each_fitted_alone():
+    # GIVEN features from three old frames, each with its own attitude error, and a frame
+    # with too few features to fit
+    from services.camera.depth import MIN_FEATURES_FOR_ROTATION, refine_rotations
+    rng = np.random.default_rng(3)
+    n = 120
+    d1 = rng.normal(size=(n, 3))
+    d1 /= np.linalg.norm(d1, axis=1, keepdims=True)
+    group = np.repeat([2, 5, 8], n // 3)
+    group[:MIN_FEATURES_FOR_ROTATION - 1] = 3  # too few: keeps the attitude's
+    b = np.array([-0.3, 0.0, 0.0]) * group[:, None] / 8 + rng.normal(size=(n, 3)) * 0.01
+    error = {2: [0.01, 0, 0], 3: [0, 0, 0.02], 5: [0, -0.02, 0], 8: [0, 0, 0.03]}
+    w_true = np.array([error[g] for g in group])
+    d0 = d1 - np.cross(w_true, d1) + rng.normal(size=(n, 3)) * 1e-4
+    # WHEN all are fitted together
+    together = refine_rotations(d1, d0, b, group)
+    # THEN each frame's fit is the one it gets alone, and the small frame gets none
+    for g in (2, 5, 8):
+        sel = group == g
+        alone = refine_rotations(d1[sel], d0[sel], b[sel], group[sel])
+        np.testing.assert_allclose(together[sel], alone, atol=1e-12)
+        assert np.abs(together[sel][0] - error[g]).max() < 0.003
+    assert not together[group == 3].any()

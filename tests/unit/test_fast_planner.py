@@ -399,12 +399,14 @@ def test_the_cameras_obstacles_outlive_the_lidars_scans_by_their_own_memory():
     p = fused_planner("planner.camera_obstacle_memory_s=4")
     p.step(T0, state(), camera_profile([(1.5, 0.0, 0.1)]), lidar([]))
 
-    def branch_distance_at(t_s: float) -> float:
-        stamp = T0 + int(t_s * 1e9)
-        p.step(stamp, state(stamp), None, lidar([], stamp=stamp))
+    def hover_until(t_s: float, start_s: float) -> float:
+        """Step at 10 Hz until ``t_s``; the branch's distance in the field then."""
+        for k in range(round(start_s * 10) + 1, round(t_s * 10) + 1):
+            stamp = T0 + k * 100_000_000
+            p.step(stamp, state(stamp), None, lidar([], stamp=stamp))
         return float(p.fast._field.at(np.array([[1.4, 0.0]]))[0])
 
     # THEN it is still an obstacle 3 s on (the lidar's own scans count 1 s) ...
-    assert [branch_distance_at(t / 10) for t in range(1, 31)][-1] < 0.2
+    assert hover_until(3.0, 0.0) < 0.2
     # ... and forgotten after the camera's memory
-    assert [branch_distance_at(t / 10) for t in range(31, 46)][-1] > 1.0
+    assert hover_until(4.5, 3.0) > 1.0
