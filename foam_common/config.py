@@ -96,6 +96,11 @@ class CameraConfig:
                                  "resolution in a small window (auto: foam): a glass pane's "
                                  "markings are tracked, not the background seen through it")
     lk_refine_px: int = opt(7, "the refinement's window side", lo=3, hi=63)
+    lk_predict: bool | None = opt(None, "start each live track where its last frame's motion "
+                                  "puts it and search only lk_predict_levels pyramid levels; "
+                                  "the full pyramid where that fails (auto: foam): half the "
+                                  "LK's cost, as VINS-Mono's tracker does")
+    lk_predict_levels: int = opt(1, "pyramid levels of a predicted track's search", lo=0, hi=8)
     flow_frames: int = opt(3, "frames a feature is tracked over ('the past three frames')",
                            lo=1, hi=10)
     epsilon: float = opt(1e-6, "eq. 1 epsilon", lo=0.0, hi=1.0)

@@ -96,6 +96,14 @@ class CameraCore:
             winSize=(refine, refine), maxLevel=0, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
             criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01)) \
             if resolve_switch(cfg.lk_refine, cfg.mode) else None
+        levels = cfg.lk_predict_levels
+        self._predict_params = dict(
+            winSize=win, maxLevel=levels, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            criteria=self._lk_params["criteria"]) \
+            if resolve_switch(cfg.lk_predict, cfg.mode) else None
+        # a predicted search that ends further than its pyramid reaches from the guess has
+        # not converged from it: the full pyramid instead
+        self._predict_reach_px = (cfg.lk_window_px // 2) * 2 ** levels
         self._seq = 0
         self.frozen_frames = 0
         self.reset()
@@ -126,13 +134,37 @@ class CameraCore:
                                       blockSize=self.cfg.block_size_px)
         return np.empty((0, 2), np.float32) if pts is None else pts.reshape(-1, 2)
 
-    def _lk(self, a: np.ndarray, b: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Track ``pts`` from image ``a`` into ``b``; returns new points and an ok mask."""
+    def _lk(self, a: np.ndarray, b: np.ndarray, pts: np.ndarray,
+            guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Track ``pts`` from image ``a`` into ``b``; returns new points and an ok mask.
+        ``guess``: where each point is expected in ``b`` (NaN: no guess), searched only
+        over ``lk_predict_levels`` pyramid levels when ``lk_predict`` is on."""
         if len(pts) == 0:
             return pts, np.zeros(0, bool)
         p0 = np.ascontiguousarray(pts, np.float32).reshape(-1, 1, 2)
-        nxt, st, err = cv2.calcOpticalFlowPyrLK(a, b, p0, None, **self._lk_params)
-        ok = (st.reshape(-1) == 1) & (err.reshape(-1) < LK_MAX_ERROR)
+        nxt = p0.copy()
+        ok = np.zeros(len(p0), bool)
+        full = np.ones(len(p0), bool)  # tracked over the whole pyramid from zero motion
+        if guess is not None and self._predict_params is not None:
+            has = np.isfinite(guess[:, 0])
+            if has.any():
+                g = np.ascontiguousarray(guess[has], np.float32).reshape(-1, 1, 2)
+                q, st, err = cv2.calcOpticalFlowPyrLK(a, b, p0[has], g.copy(),
+                                                      **self._predict_params)
+                good = (st.reshape(-1) == 1) & (err.reshape(-1) < LK_MAX_ERROR) & \
+                    (np.abs(q - g).reshape(-1, 2).max(axis=1) <= self._predict_reach_px)
+                nxt[has], ok[has] = q, good
+                # a guess at the image's edge (half a window) is a feature leaving it: a
+                # second search would lose it too
+                h, w = a.shape
+                e = self.cfg.lk_window_px // 2
+                inside = (g[:, 0, 0] >= e) & (g[:, 0, 0] < w - e) & (g[:, 0, 1] >= e) & \
+                    (g[:, 0, 1] < h - e)
+                full[np.flatnonzero(has)[good | ~inside]] = False
+        if full.any():
+            q, st, err = cv2.calcOpticalFlowPyrLK(a, b, p0[full], None, **self._lk_params)
+            nxt[full] = q
+            ok[full] = (st.reshape(-1) == 1) & (err.reshape(-1) < LK_MAX_ERROR)
         if self._refine_params is not None:
             # the pyramid's 15 px window around a pane's dot takes in the background seen
             # through the glass and lands between the two motions; a small window started
@@ -195,7 +227,10 @@ class CameraCore:
         n_hist = self._n_hist
         if self._frames and len(self._tracks):
             prev_img = self._frames[-1][0]
-            nxt, ok = self._lk(prev_img, frame, self._tracks[:, -1])
+            last = self._tracks[:, -1]
+            # a tracked feature moves about as it did the frame before (30 Hz)
+            guess = np.where((self._age > 0)[:, None], 2 * last - self._tracks[:, -2], np.nan)
+            nxt, ok = self._lk(prev_img, frame, last, guess)
             self._tracks = np.concatenate([self._tracks[:, 1:], nxt[:, None]], axis=1)[ok]
             self._age = np.minimum(self._age[ok] + 1, n_hist - 1)
             self._point, self._agree = self._point[ok], self._agree[ok]

@@ -217,15 +217,25 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
     """Triangulate features (N,) seen at ``old_px`` from cameras ``r_old`` (N, 3, 3,
     :func:`camera_matrix_enu`) at ``c_old`` (N, 3) and at ``now_px`` from ``now``; the
     same features in a frame between (``mid_px`` from ``r_mid``, ``c_mid``) check it.
-    ``old_group``/``mid_group``: which frame each feature's old/mid view is from; given,
-    each frame's rotation is refined from the features (:func:`refine_rotations`)."""
+    ``old_group``/``mid_group``: which past frame each feature's old/mid view is from, one
+    numbering for both (the frames' ages); given, each frame's rotation is refined from
+    every feature seen in it (:func:`refine_rotations`)."""
     r_now = camera_matrix_enu(now)
     d1 = rays_enu(now_px, s, r_now)
     d0 = rays_enu(old_px, s, r_old)
     c1 = now.position_enu_m
     b = c_old - c1  # the old camera seen from the new one
+    w_mid = None
     if old_group is not None:
-        d0, _ = _rotate_rays(d0, old_group, d1, b)
+        if mid_group is None:
+            d0, _ = _rotate_rays(d0, old_group, d1, b)
+        else:  # one fit per old frame, from every feature seen in it (as old or as mid)
+            n = len(d1)
+            d_both, w_both = _rotate_rays(
+                np.concatenate([d0, rays_enu(mid_px, s, r_mid)]),
+                np.concatenate([old_group, mid_group]), np.concatenate([d1, d1]),
+                np.concatenate([b, c_mid - c1]))
+            d0, w_mid = d_both[:n], w_both[n:]
     # closest points of the rays c1 + l1 d1 and c_old + l0 d0 (unit d: det = sin^2 alpha)
     cos_a = np.clip(np.einsum("ni,ni->n", d0, d1), -1.0, 1.0)
     det = np.maximum(1.0 - cos_a * cos_a, 1e-12)
@@ -255,9 +265,8 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
     if metric.any():
         x = c1 + l1[:, None] * d1
         rel_mid = x - c_mid
-        if mid_group is not None:  # the mid frame's rotation, refined the same way: its
+        if w_mid is not None:  # the mid frame's rotation, refined the same way: its
             # true camera is (I + [w]x) R_mid, so a point is seen as R_mid^T (I - [w]x) p
-            _, w_mid = _rotate_rays(rays_enu(mid_px, s, r_mid), mid_group, d1, c_mid - c1)
             rel_mid = rel_mid - np.cross(w_mid, rel_mid)
         # world -> mid camera (R^T)
         uv, ahead = project_px(np.einsum("nji,nj->ni", r_mid, rel_mid), s)

@@ -196,3 +196,41 @@ def test_features_are_binned_by_bearing_like_the_lidar():
     # (equal columns would have put the centre sector's edge at 284.4 px: 6.3 deg, not 5)
     assert u5 - 4 * W / 9 > 5
     assert focal_px(W, fov) == pytest.approx(320.0)
+
+
+def test_a_steady_fast_pan_is_tracked_from_the_prediction_and_a_jump_from_the_full_pyramid(
+        monkeypatch):
+    # GIVEN foam mode (camera.lk_predict) and a texture panning 12 px per frame, then once
+    # 8 px back: 20 px off what the last frame's motion predicts
+    c = core("camera.mode=foam", "camera.horizon_band=false")
+    levels: list[int] = []
+    lk = cv2.calcOpticalFlowPyrLK
+
+    def counting(*args, **kw):
+        levels.append(kw.get("maxLevel"))
+        return lk(*args, **kw)
+
+    monkeypatch.setattr(cv2, "calcOpticalFlowPyrLK", counting)
+    base = texture(w=W + 400)
+    offsets = [12.0 * k for k in range(8)] + [12.0 * 7 - 8.0]
+    per_frame = []
+    for k, dx in enumerate(offsets):
+        levels.clear()
+        c.process(cv2.warpAffine(base, np.float32([[1, 0, -100 - dx], [0, 1, -100]]), (W, H)),
+                  k * 33_333_333)
+        per_frame.append(list(levels))
+        if k == 6:
+            steady = np.median(c.last_features.flow_px)
+        if k == 7:
+            before = len(c._tracks)
+    # THEN a frame with only live tracks searches one pyramid level from the prediction,
+    # then refines at full resolution: no full-pyramid search
+    assert per_frame[6] == [1, 0]
+    assert steady == pytest.approx(12.0, abs=0.1)
+    # AND the jump falls back to the full pyramid (3 levels) and keeps the tracks
+    assert 3 in per_frame[8]
+    tracked = c._age > 0  # (the frame also detects new corners)
+    flow = c._tracks[tracked, -1, 0] - c._tracks[tracked, -2, 0]
+    assert tracked.sum() >= 0.9 * before
+    assert np.median(flow) == pytest.approx(8.0, abs=0.1)
+

@@ -85,9 +85,9 @@ def test_a_pitch_error_of_the_old_frame_is_taken_out_by_the_epipolar_fit():
     px, now, r_old, c_old, r_mid, c_mid = flight(pts, 10.0, 1.2, math.radians(2.0))
     true = np.linalg.norm(pts - now.position_enu_m, axis=1)
     raw = feature_depths(px[0], px[1], px[2], now, r_old, c_old, r_mid, c_mid, S)
-    group = np.zeros(len(pts), np.int64)
+    group = np.full(len(pts), 2)  # the old frame is two back, the mid frame one
     fixed = feature_depths(px[0], px[1], px[2], now, r_old, c_old, r_mid, c_mid, S,
-                           old_group=group, mid_group=group)
+                           old_group=group, mid_group=group // 2)
     err_raw = np.abs(raw.range_m[raw.metric] / true[raw.metric] - 1)
     err_fixed = np.abs(fixed.range_m[fixed.metric] / true[fixed.metric] - 1)
     assert fixed.metric.sum() > raw.metric.sum() or np.median(err_raw) > 0.1
@@ -141,9 +141,9 @@ def test_a_patch_at_the_focus_of_expansion_is_ranged_by_its_looming():
                     2.0 + rng.uniform(-0.3, 0.3, 40)], axis=1)
     px, now, r_old, c_old, r_mid, c_mid = flight(pts, 10.0, 1.2)
     plain = feature_depths(px[0], px[1], px[2], now, r_old, c_old, r_mid, c_mid, S)
-    group = np.zeros(len(pts), np.int64)
+    group = np.full(len(pts), 2)
     loom = feature_depths(px[0], px[1], px[2], now, r_old, c_old, r_mid, c_mid, S,
-                          old_group=group, mid_group=group)
+                          old_group=group, mid_group=group // 2)
     true = np.linalg.norm(pts - now.position_enu_m, axis=1)
     # THEN parallax alone ranges few of them, the looming most, to a few per cent
     assert loom.metric.sum() > plain.metric.sum() + 10
