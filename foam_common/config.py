@@ -232,6 +232,17 @@ class PlannerConfig:
                              "counts as known free beside the lidar's (off: the camera adds "
                              "obstacles, and its view flies the vehicle only once no lidar is "
                              "measuring; on, its parallax bounds let trunks through at 10 m/s)")
+    lidar_blind_speed_m_s: float = opt(
+        3.0, "foam planner with camera and lidar: the speed cap while the camera ranges "
+        "obstacles where the lidar's beams passed freely (a limb above its plane, glass): "
+        "the camera ranges such things only a few metres off, so the vehicle must stop "
+        "within that (0 = off)", lo=0.0, hi=30.0)
+    lidar_blind_points: int = opt(
+        4, "foam planner: camera obstacle points in one frame, each where the lidar saw free "
+        "space well past it, that set off the lidar-blind speed cap", lo=1, hi=1000)
+    lidar_blind_hold_s: float = opt(
+        3.0, "foam planner: the lidar-blind speed cap holds this long after the last such "
+        "frame", lo=0.0, hi=60.0)
     camera_obstacle_memory_s: float = opt(4.0, "foam planner: the metric camera's obstacles "
                                           "count this long (the lidar's scans 1 s): it ranges "
                                           "a thin limb only now and then, and a vehicle that "

@@ -99,6 +99,9 @@ GOAL_PASS_M = 0.6  # a velocity passing this close to the goal needs no slowing 
 PROBE_BELOW_M_S = 0.3  # camera only and slower than this: probe for parallax
 PROBE_M_S = 0.4
 PROBE_CLEAR_M = 1.0  # ... while no known obstacle lies this far along the course
+LIDAR_BLIND_PAST_M = 1.0  # the lidar saw free this far past a camera obstacle: blind there
+LIDAR_BLIND_RANGE_M = 8.0  # camera obstacles this near count (far ones are less exact)
+LIDAR_BLIND_SPREAD_BINS = 2  # the lidar's view beside the bearing counts too (a trunk's edge)
 WAVEFRONT_EVERY_S = 0.5
 WAVEFRONT_RES_M = 0.4
 WAVEFRONT_LOOK_M = 2.0  # the escape course points at the best cell this far away
@@ -267,6 +270,7 @@ class FastPlanner:
             deque()
         # the camera's obstacles once its scan is forgotten: (stamp, returns in the world)
         self._camera_obstacles: deque[tuple[int, np.ndarray]] = deque()
+        self._lidar_blind_until_ns = -1  # the lidar-blind speed cap holds until then
         self._prev_course: float | None = None
         self._last_cmd: np.ndarray | None = None  # None: the vehicle keeps its velocity
         self._progress: deque[tuple[int, float]] = deque()
@@ -303,7 +307,9 @@ class FastPlanner:
             return
         for p in new:
             self._last_stamp[p.source] = p.stamp_ns
-            self._remember(p)
+            pts = self._remember(p)
+            if p.source == "camera":
+                self._note_lidar_blind(p.stamp_ns, pts)
         newest = max(s[0] for s in self._scans)
         while newest - self._scans[0][0] > SCAN_MEMORY_S * 1e9:
             old = self._scans.popleft()
@@ -320,7 +326,25 @@ class FastPlanner:
         return np.concatenate([np.zeros((0, 2))] + [s[1] for s in self._scans] +
                               [c[1] for c in self._camera_obstacles])
 
-    def _remember(self, profile: SectorOccupancy) -> None:
+    def _note_lidar_blind(self, stamp_ns: int, pts: np.ndarray) -> None:
+        """Camera obstacles (world points) where the newest lidar scan saw free space well
+        past them: what its plane misses (a limb above it) or its beams pass through
+        (glass). Enough of them in one frame caps the speed for ``lidar_blind_hold_s``."""
+        lidars = [s for s in self._scans if s[5] == "lidar"]
+        if self.cfg.lidar_blind_speed_m_s <= 0 or not lidars or not len(pts):
+            return
+        _, _, origin, yaw, seen, _ = lidars[-1]
+        rel = pts - origin
+        rng = np.hypot(rel[:, 0], rel[:, 1])
+        b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - yaw, len(seen))
+        spread = np.arange(-LIDAR_BLIND_SPREAD_BINS, LIDAR_BLIND_SPREAD_BINS + 1)
+        lidar_free = seen[(b[:, None] + spread[None]) % len(seen)].min(axis=1)
+        blind = (rng <= LIDAR_BLIND_RANGE_M) & (lidar_free >= rng + LIDAR_BLIND_PAST_M)
+        if int(blind.sum()) >= self.cfg.lidar_blind_points:
+            self._lidar_blind_until_ns = stamp_ns + int(self.cfg.lidar_blind_hold_s * 1e9)
+
+    def _remember(self, profile: SectorOccupancy) -> np.ndarray:
+        """Keep the profile's returns (placed in the world, which it returns) and view."""
         x, y, yaw = self._pose_at(profile.stamp_ns)
         r = np.asarray(profile.polar_range_m, np.float64)
         k = r.size
@@ -339,6 +363,7 @@ class FastPlanner:
             i -= 1
         self._scans.insert(i, (profile.stamp_ns, pts, origin, yaw, np.minimum(seen, r),
                               profile.source))
+        return pts
 
     # ------------------------------------------------------------ one decision
 
@@ -358,6 +383,9 @@ class FastPlanner:
         v0 = np.array(state.velocity_enu_m_s[:2])
         yaw = state.yaw_rad
         desired, escaping = self._escape(now_ns, dist_m, desired_rad, pos, goal_xy, field)
+        lidar_blind = now_ns <= self._lidar_blind_until_ns
+        if lidar_blind:
+            cap_m_s = min(cap_m_s, self.cfg.lidar_blind_speed_m_s)
         cap_m_s = min(cap_m_s, arrival_speed_m_s(
             pos, v0, goal_xy, GOAL_DECEL_SHARE * self.a_max,
             0.0 if self.cfg.arrive_stopped else GOAL_PASS_M))
@@ -420,8 +448,9 @@ class FastPlanner:
         course, speed = float(cc[i]), float(ss[i])
         self._prev_course = course
         self._last_cmd = v_cmd[i]
+        reason = "escape" if escaping else "dynamic window"
         return Choice(course, speed, course, int(ok.sum()), escaping,
-                      "escape" if escaping else "dynamic window")
+                      f"{reason}, lidar-blind cap" if lidar_blind else reason)
 
     def _admissible(self, age_ns: int, field: DistanceField,
                     pos: np.ndarray, v0: np.ndarray, v_cmd: np.ndarray, yaw: float

@@ -410,3 +410,27 @@ def test_the_cameras_obstacles_outlive_the_lidars_scans_by_their_own_memory():
     assert hover_until(3.0, 0.0) < 0.2
     # ... and forgotten after the camera's memory
     assert hover_until(4.5, 3.0) > 1.0
+
+
+@pytest.mark.parametrize("lidar_sees_it", [False, True])
+def test_what_the_camera_ranges_where_the_lidar_saw_free_caps_the_speed_for_a_while(
+        lidar_sees_it):
+    # GIVEN a pane 5 m off, beside the way, that the camera ranges: seen by the lidar too
+    # (a wall), or not (glass: its beams pass through)
+    pane = [(5.0, y, 0.05) for y in (3.0, 3.4, 3.8, 4.2, 4.6)]
+    p = fused_planner("planner.lidar_blind_speed_m_s=3", "planner.lidar_blind_hold_s=3")
+    first = p.step(T0, state(), camera_profile(pane), lidar(pane if lidar_sees_it else []))
+
+    def at(t_s: float):
+        """The decision at ``t_s``, the camera seeing nothing new since the pane."""
+        stamp = T0 + round(t_s * 1e9)
+        return p.step(stamp, state(stamp), camera_profile([], stamp=stamp),
+                      lidar(pane if lidar_sees_it else [], stamp=stamp))
+
+    later, after = at(2.5), at(3.5)
+    if lidar_sees_it:  # THEN where both sensors agree the way along x is flown at speed
+        assert first.command.speed_m_s > 5.0 and "lidar-blind" not in first.decision.reason
+    else:  # ... where only the camera sees it, at the cap, for the hold, and then not
+        assert first.command.speed_m_s <= 3.0 and "lidar-blind cap" in first.decision.reason
+        assert later.command.speed_m_s <= 3.0
+        assert after.command.speed_m_s > 5.0 and "lidar-blind" not in after.decision.reason
