@@ -96,10 +96,10 @@ class CameraConfig:
                                  "resolution in a small window (auto: foam): a glass pane's "
                                  "markings are tracked, not the background seen through it")
     lk_refine_px: int = opt(7, "the refinement's window side", lo=3, hi=63)
-    lk_predict: bool | None = opt(None, "start each live track where its last frame's motion "
-                                  "puts it and search only lk_predict_levels pyramid levels; "
-                                  "the full pyramid where that fails (auto: foam): half the "
-                                  "LK's cost, as VINS-Mono's tracker does")
+    lk_predict: bool = opt(False, "start each live track where its last frame's motion puts "
+                           "it and search only lk_predict_levels pyramid levels, the full "
+                           "pyramid where that fails (VINS-Mono's recipe): 10 % less camera "
+                           "time, but it lost glass flights (docs/results.md)")
     lk_predict_levels: int = opt(1, "pyramid levels of a predicted track's search", lo=0, hi=8)
     flow_frames: int = opt(3, "frames a feature is tracked over ('the past three frames')",
                            lo=1, hi=10)
@@ -238,7 +238,7 @@ class PlannerConfig:
         "the camera ranges such things only a few metres off, so the vehicle must stop "
         "within that (0 = off)", lo=0.0, hi=30.0)
     lidar_blind_points: int = opt(
-        4, "foam planner: camera obstacle points in one frame, each where the lidar saw free "
+        8, "foam planner: camera obstacle points in one frame, each where the lidar saw free "
         "space well past it, that set off the lidar-blind speed cap", lo=1, hi=1000)
     lidar_blind_hold_s: float = opt(
         3.0, "foam planner: the lidar-blind speed cap holds this long after the last such "

@@ -100,7 +100,7 @@ class CameraCore:
         self._predict_params = dict(
             winSize=win, maxLevel=levels, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
             criteria=self._lk_params["criteria"]) \
-            if resolve_switch(cfg.lk_predict, cfg.mode) else None
+            if cfg.lk_predict else None
         # a predicted search that ends further than its pyramid reaches from the guess has
         # not converged from it: the full pyramid instead
         self._predict_reach_px = (cfg.lk_window_px // 2) * 2 ** levels

@@ -200,9 +200,9 @@ def test_features_are_binned_by_bearing_like_the_lidar():
 
 def test_a_steady_fast_pan_is_tracked_from_the_prediction_and_a_jump_from_the_full_pyramid(
         monkeypatch):
-    # GIVEN foam mode (camera.lk_predict) and a texture panning 12 px per frame, then once
-    # 8 px back: 20 px off what the last frame's motion predicts
-    c = core("camera.mode=foam", "camera.horizon_band=false")
+    # GIVEN camera.lk_predict and a texture panning 12 px per frame, then once 8 px back:
+    # 20 px off what the last frame's motion predicts
+    c = core("camera.mode=foam", "camera.lk_predict=true", "camera.horizon_band=false")
     levels: list[int] = []
     lk = cv2.calcOpticalFlowPyrLK
 
