@@ -233,10 +233,10 @@ class PlannerConfig:
                              "obstacles, and its view flies the vehicle only once no lidar is "
                              "measuring; on, its parallax bounds let trunks through at 10 m/s)")
     lidar_blind_speed_m_s: float = opt(
-        3.0, "foam planner with camera and lidar: the speed cap while the camera ranges "
-        "obstacles where the lidar's beams passed freely (a limb above its plane, glass): "
-        "the camera ranges such things only a few metres off, so the vehicle must stop "
-        "within that (0 = off)", lo=0.0, hi=30.0)
+        0.0, "foam planner with camera and lidar: a speed cap while the camera ranges "
+        "obstacles where the lidar's beams passed freely (a limb above its plane, glass), "
+        "as it ranges such things only a few metres off (0 = off; 3 m/s did not lift "
+        "success at 4.5 m/s: docs/results.md)", lo=0.0, hi=30.0)
     lidar_blind_points: int = opt(
         8, "foam planner: camera obstacle points in one frame, each where the lidar saw free "
         "space well past it, that set off the lidar-blind speed cap", lo=1, hi=1000)

@@ -417,8 +417,9 @@ def test_what_the_camera_ranges_where_the_lidar_saw_free_caps_the_speed_for_a_wh
         lidar_sees_it):
     # GIVEN a pane 5 m off, beside the way, that the camera ranges: seen by the lidar too
     # (a wall), or not (glass: its beams pass through)
-    pane = [(5.0, y, 0.05) for y in (3.0, 3.4, 3.8, 4.2, 4.6)]
-    p = fused_planner("planner.lidar_blind_speed_m_s=3", "planner.lidar_blind_hold_s=3")
+    pane = [(5.0, 3.0 + 0.2 * k, 0.05) for k in range(10)]  # ten points, in ten bearings
+    p = fused_planner("planner.lidar_blind_speed_m_s=3", "planner.lidar_blind_points=8",
+                      "planner.lidar_blind_hold_s=3")
     first = p.step(T0, state(), camera_profile(pane), lidar(pane if lidar_sees_it else []))
 
     def at(t_s: float):
