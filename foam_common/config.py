@@ -232,6 +232,10 @@ class PlannerConfig:
                              "counts as known free beside the lidar's (off: the camera adds "
                              "obstacles, and its view flies the vehicle only once no lidar is "
                              "measuring; on, its parallax bounds let trunks through at 10 m/s)")
+    course_in_view_deg: float = opt(
+        0.0, "foam planner: faster than a crawl only along courses this near the nose, so "
+        "that the camera looks where the vehicle goes, where a lidar may be blind to a pane "
+        "or a limb (0 = off)", lo=0.0, hi=180.0)
     lidar_blind_speed_m_s: float = opt(
         0.0, "foam planner with camera and lidar: a speed cap while the camera ranges "
         "obstacles where the lidar's beams passed freely (a limb above its plane, glass), "

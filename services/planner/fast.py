@@ -406,6 +406,10 @@ class FastPlanner:
             free_along = np.zeros(len(courses))
         else:  # an empty field still has its sight limits (a lidar that sees the ground)
             clear, ok = self._admissible(now_ns - basis_ns, field, pos, v0, v_cmd, yaw)
+            if self.cfg.course_in_view_deg > 0:
+                # a course the camera is not looking along waits for the nose to turn to it
+                ok &= (np.abs(wrap_angle(cc - yaw)) <= math.radians(self.cfg.course_in_view_deg)) \
+                    | (ss <= CREEP_M_S + 1e-9)
             free_along = self._free_along(field, pos, courses) if self.lookahead else \
                 np.full(len(courses), np.inf)
 

@@ -435,3 +435,16 @@ def test_what_the_camera_ranges_where_the_lidar_saw_free_caps_the_speed_for_a_wh
         assert first.command.speed_m_s <= 3.0 and "lidar-blind cap" in first.decision.reason
         assert later.command.speed_m_s <= 3.0
         assert after.command.speed_m_s > 5.0 and "lidar-blind" not in after.decision.reason
+
+
+@pytest.mark.parametrize("in_view_deg", [0.0, 40.0])
+def test_with_course_in_view_a_course_beside_the_nose_waits_for_the_nose(in_view_deg):
+    # GIVEN an open field, the goal east and the vehicle hovering with its nose north
+    p = fused_planner(f"planner.course_in_view_deg={in_view_deg}")
+    out = p.step(T0, state(yaw=math.pi / 2), camera_profile([]), lidar([]))
+    off_nose = abs(wrap(out.command.course_rad - math.pi / 2))
+    if in_view_deg:  # THEN it flies fast only within 40 deg of the nose, turning it east
+        assert off_nose <= math.radians(40) + 1e-6 or out.command.speed_m_s <= 0.6 + 1e-6
+        assert out.command.yaw_rad < math.pi / 2 - math.radians(20)
+    else:  # ... and without the option straight at the goal, sideways
+        assert abs(out.command.course_rad) < math.radians(5) and out.command.speed_m_s > 5.0
