@@ -42,6 +42,10 @@ multirotor's dynamics instead of a wheeled robot's arcs:
 6. **Nothing admissible**: brake (speed 0) with the nose on the longest free course, so
    the camera looks where the vehicle will go next.
 
+Two options, off by default (measured in docs/results.md, "Session 11"): a speed cap while
+the camera ranges obstacles where the lidar saw free space well past them
+(``lidar_blind_speed_m_s``), and fast courses only near the nose (``course_in_view_deg``).
+
 Escape (``escape``): no progress for a while means a trap (a bugtrap's U, a dead end in
 town) that no local choice leaves. Then the desired course comes from a wavefront over
 the distance field's free cells towards the goal (:func:`wavefront_course`): the way out
