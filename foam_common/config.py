@@ -99,7 +99,7 @@ class CameraConfig:
     lk_predict: bool = opt(False, "start each live track where its last frame's motion puts "
                            "it and search only lk_predict_levels pyramid levels, the full "
                            "pyramid where that fails (VINS-Mono's recipe): 17 % less camera "
-                           "time, but it lost glass flights (docs/results.md)")
+                           "time, no gain in glass flights (docs/results.md)")
     lk_predict_levels: int = opt(1, "pyramid levels of a predicted track's search", lo=0, hi=8)
     flow_frames: int = opt(3, "frames a feature is tracked over ('the past three frames')",
                            lo=1, hi=10)

@@ -141,6 +141,7 @@ class CameraCore:
         over ``lk_predict_levels`` pyramid levels when ``lk_predict`` is on."""
         if len(pts) == 0:
             return pts, np.zeros(0, bool)
+        h, w = a.shape
         p0 = np.ascontiguousarray(pts, np.float32).reshape(-1, 1, 2)
         nxt = p0.copy()
         ok = np.zeros(len(p0), bool)
@@ -156,7 +157,6 @@ class CameraCore:
                 nxt[has], ok[has] = q, good
                 # a guess at the image's edge (half a window) is a feature leaving it: a
                 # second search would lose it too
-                h, w = a.shape
                 e = self.cfg.lk_window_px // 2
                 inside = (g[:, 0, 0] >= e) & (g[:, 0, 0] < w - e) & (g[:, 0, 1] >= e) & \
                     (g[:, 0, 1] < h - e)
@@ -173,7 +173,6 @@ class CameraCore:
             fine, st_fine, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, nxt.copy(),
                                                         **self._refine_params)
             nxt = np.where(st_fine.reshape(-1, 1, 1) == 1, fine, nxt)
-        h, w = a.shape
         nxt = nxt.reshape(-1, 2)
         ok &= (nxt[:, 0] >= 0) & (nxt[:, 0] < w) & (nxt[:, 1] >= 0) & (nxt[:, 1] < h)
         return nxt, ok

@@ -334,8 +334,10 @@ class FastPlanner:
         """Camera obstacles (world points) where the newest lidar scan saw free space well
         past them: what its plane misses (a limb above it) or its beams pass through
         (glass). Enough of them in one frame caps the speed for ``lidar_blind_hold_s``."""
+        if self.cfg.lidar_blind_speed_m_s <= 0 or not len(pts):
+            return  # (off by default: no work per camera frame)
         lidars = [s for s in self._scans if s[5] == "lidar"]
-        if self.cfg.lidar_blind_speed_m_s <= 0 or not lidars or not len(pts):
+        if not lidars:
             return
         _, _, origin, yaw, seen, _ = lidars[-1]
         rel = pts - origin
