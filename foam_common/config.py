@@ -258,6 +258,11 @@ class PlannerConfig:
                                           "a thin limb only now and then, and a vehicle that "
                                           "stopped before one sees no parallax", lo=0.0,
                                           hi=60.0)
+    camera_obstacle_hold_s: float = opt(
+        0.0, "foam planner: with this set, camera_obstacle_memory_s counts only while an "
+        "obstacle is in the camera's view, and one out of view is kept up to this long "
+        "(the camera cannot range again what it does not look at; 0 = off: the memory "
+        "counts all the time)", lo=0.0, hi=600.0)
     lidar_only_speed_m_s: float = opt(3.0, "speed cap with the camera lost", lo=0.0, hi=30.0)
     camera_only_speed_m_s: float = opt(1.5, "speed cap with the lidar lost", lo=0.0, hi=30.0)
 

@@ -272,8 +272,12 @@ class FastPlanner:
         # far each bin saw free space, sensor)
         self._scans: deque[tuple[int, np.ndarray, np.ndarray, float, np.ndarray, str]] = \
             deque()
-        # the camera's obstacles once its scan is forgotten: (stamp, returns in the world)
-        self._camera_obstacles: deque[tuple[int, np.ndarray]] = deque()
+        # the camera's obstacles once its scan is forgotten, oldest first: where (N, 2),
+        # when ranged, and how long each has been in the camera's view since
+        self._cam_pts = np.zeros((0, 2))
+        self._cam_stamp_ns = np.zeros(0, np.int64)
+        self._cam_in_view_s = np.zeros(0)
+        self._cam_aged_to_ns: int | None = None  # the newest stamp their ages count to
         self._lidar_blind_until_ns = -1  # the lidar-blind trigger holds until then
         self._prev_course: float | None = None
         self._last_cmd: np.ndarray | None = None  # None: the vehicle keeps its velocity
@@ -318,17 +322,43 @@ class FastPlanner:
         while newest - self._scans[0][0] > SCAN_MEMORY_S * 1e9:
             old = self._scans.popleft()
             if old[5] == "camera" and len(old[1]):
-                self._camera_obstacles.append((old[0], old[1]))
-        while self._camera_obstacles and newest - self._camera_obstacles[0][0] > \
-                self.cfg.camera_obstacle_memory_s * 1e9:
-            self._camera_obstacles.popleft()
+                self._cam_pts = np.concatenate([self._cam_pts, old[1]])
+                self._cam_stamp_ns = np.concatenate(
+                    [self._cam_stamp_ns, np.full(len(old[1]), old[0], np.int64)])
+                self._cam_in_view_s = np.concatenate([self._cam_in_view_s,
+                                                      np.zeros(len(old[1]))])
+        self._age_camera_obstacles(newest)
         self._field = DistanceField(self._returns(), self._scans[-1][2])
+
+    def _age_camera_obstacles(self, newest_ns: int) -> None:
+        """Forget the camera's obstacles after ``camera_obstacle_memory_s``; with
+        ``camera_obstacle_hold_s``, that memory counts only while a point is in the
+        camera's view (what it cannot look at it cannot range again: a pane beside a
+        vehicle that hovers, turning, is still there when the nose comes round to it),
+        and a point out of view is kept up to the hold."""
+        cfg = self.cfg
+        age_ns = newest_ns - self._cam_stamp_ns
+        if cfg.camera_obstacle_hold_s <= 0:
+            keep = age_ns <= cfg.camera_obstacle_memory_s * 1e9
+        else:
+            if self._cam_aged_to_ns is not None and len(self._cam_pts) and self._poses:
+                _, x, y, yaw = self._poses[-1]
+                bearing = np.arctan2(self._cam_pts[:, 1] - y, self._cam_pts[:, 0] - x)
+                in_view = np.abs(wrap_angle(bearing - yaw)) <= self.hfov / 2
+                step_s = max(0.0, (newest_ns - self._cam_aged_to_ns) / 1e9)
+                self._cam_in_view_s = self._cam_in_view_s + np.where(in_view, step_s, 0.0)
+            keep = (self._cam_in_view_s <= cfg.camera_obstacle_memory_s) & \
+                (age_ns <= max(cfg.camera_obstacle_hold_s, cfg.camera_obstacle_memory_s) * 1e9)
+        self._cam_aged_to_ns = newest_ns
+        if not keep.all():
+            self._cam_pts, self._cam_stamp_ns, self._cam_in_view_s = \
+                self._cam_pts[keep], self._cam_stamp_ns[keep], self._cam_in_view_s[keep]
 
     def _returns(self) -> np.ndarray:
         """Every remembered obstacle point in the world (N, 2): the scans' returns and the
         camera's older obstacles."""
         return np.concatenate([np.zeros((0, 2))] + [s[1] for s in self._scans] +
-                              [c[1] for c in self._camera_obstacles])
+                              [self._cam_pts])
 
     def _note_lidar_blind(self, stamp_ns: int, pts: np.ndarray) -> None:
         """Camera obstacles (world points) where the newest lidar scan saw free space well

@@ -412,6 +412,33 @@ def test_the_cameras_obstacles_outlive_the_lidars_scans_by_their_own_memory():
     assert hover_until(4.5, 3.0) > 1.0
 
 
+@pytest.mark.parametrize("hold_s", [0.0, 6.0, 20.0])
+def test_with_a_hold_the_cameras_memory_counts_only_while_it_looks_at_the_obstacle(hold_s):
+    # GIVEN a branch the camera ranged once 1.5 m ahead, then a hovering vehicle that turns
+    # its nose away from it (the lidar, whose plane misses it, scans on at 10 Hz)
+    p = fused_planner("planner.camera_obstacle_memory_s=4",
+                      f"planner.camera_obstacle_hold_s={hold_s}")
+    p.step(T0, state(), camera_profile([(1.5, 0.0, 0.1)]), lidar([]))
+
+    def hover_until(t_s: float, start_s: float, yaw: float) -> float:
+        """Step at 10 Hz until ``t_s`` with the nose at ``yaw``; the branch's distance in
+        the field then."""
+        for k in range(round(start_s * 10) + 1, round(t_s * 10) + 1):
+            stamp = T0 + k * 100_000_000
+            p.step(stamp, state(stamp, yaw=yaw), None, lidar([], stamp=stamp, yaw=yaw))
+        return float(p.fast._field.at(np.array([[1.4, 0.0]]))[0])
+
+    looked_away = hover_until(8.0, 0.0, math.pi)  # 8 s with the branch behind
+    if hold_s < 8.0:  # THEN without a hold it is forgotten after the memory, looked at or
+        assert looked_away > 1.0  # not, and with a hold shorter than the 8 s after it
+        return
+    # ... with one it is kept while out of view, and once the nose is back on it, it
+    # counts for the memory's 4 s of looking and is then forgotten
+    assert looked_away < 0.2
+    assert hover_until(11.0, 8.0, 0.0) < 0.2
+    assert hover_until(13.5, 11.0, 0.0) > 1.0
+
+
 @pytest.mark.parametrize("lidar_sees_it", [False, True])
 def test_what_the_camera_ranges_where_the_lidar_saw_free_caps_the_speed_for_a_while(
         lidar_sees_it):
