@@ -263,6 +263,10 @@ class PlannerConfig:
         "obstacle is in the camera's view, and one out of view is kept up to this long "
         "(the camera cannot range again what it does not look at; 0 = off: the memory "
         "counts all the time)", lo=0.0, hi=600.0)
+    camera_obstacle_hold_within_m: float = opt(
+        1000.0, "foam planner: camera_obstacle_hold_s only for obstacles the camera ranged "
+        "this near (a point's error grows with its range; one ranged from afar and kept out "
+        "of view can close a gap that is there)", lo=0.0, hi=1000.0)
     lidar_only_speed_m_s: float = opt(3.0, "speed cap with the camera lost", lo=0.0, hi=30.0)
     camera_only_speed_m_s: float = opt(1.5, "speed cap with the lidar lost", lo=0.0, hi=30.0)
 

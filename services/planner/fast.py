@@ -277,6 +277,7 @@ class FastPlanner:
         self._cam_pts = np.zeros((0, 2))
         self._cam_stamp_ns = np.zeros(0, np.int64)
         self._cam_in_view_s = np.zeros(0)
+        self._cam_ranged_m = np.zeros(0)  # how far off the camera was when it ranged each
         self._cam_aged_to_ns: int | None = None  # the newest stamp their ages count to
         self._lidar_blind_until_ns = -1  # the lidar-blind trigger holds until then
         self._prev_course: float | None = None
@@ -327,6 +328,8 @@ class FastPlanner:
                     [self._cam_stamp_ns, np.full(len(old[1]), old[0], np.int64)])
                 self._cam_in_view_s = np.concatenate([self._cam_in_view_s,
                                                       np.zeros(len(old[1]))])
+                self._cam_ranged_m = np.concatenate(
+                    [self._cam_ranged_m, np.hypot(*(old[1] - old[2]).T)])
         self._age_camera_obstacles(newest)
         self._field = DistanceField(self._returns(), self._scans[-1][2])
 
@@ -347,12 +350,17 @@ class FastPlanner:
                 in_view = np.abs(wrap_angle(bearing - yaw)) <= self.hfov / 2
                 step_s = max(0.0, (newest_ns - self._cam_aged_to_ns) / 1e9)
                 self._cam_in_view_s = self._cam_in_view_s + np.where(in_view, step_s, 0.0)
+            # the hold only for points ranged near (their error grows with the range)
+            hold_s = np.where(self._cam_ranged_m <= cfg.camera_obstacle_hold_within_m,
+                              max(cfg.camera_obstacle_hold_s, cfg.camera_obstacle_memory_s),
+                              cfg.camera_obstacle_memory_s)
             keep = (self._cam_in_view_s <= cfg.camera_obstacle_memory_s) & \
-                (age_ns <= max(cfg.camera_obstacle_hold_s, cfg.camera_obstacle_memory_s) * 1e9)
+                (age_ns <= hold_s * 1e9)
         self._cam_aged_to_ns = newest_ns
         if not keep.all():
-            self._cam_pts, self._cam_stamp_ns, self._cam_in_view_s = \
-                self._cam_pts[keep], self._cam_stamp_ns[keep], self._cam_in_view_s[keep]
+            self._cam_pts, self._cam_stamp_ns, self._cam_in_view_s, self._cam_ranged_m = \
+                self._cam_pts[keep], self._cam_stamp_ns[keep], self._cam_in_view_s[keep], \
+                self._cam_ranged_m[keep]
 
     def _returns(self) -> np.ndarray:
         """Every remembered obstacle point in the world (N, 2): the scans' returns and the

@@ -439,6 +439,21 @@ def test_with_a_hold_the_cameras_memory_counts_only_while_it_looks_at_the_obstac
     assert hover_until(13.5, 11.0, 0.0) > 1.0
 
 
+@pytest.mark.parametrize("ranged_m", [1.5, 6.0])
+def test_the_hold_keeps_only_what_the_camera_ranged_near(ranged_m):
+    # GIVEN a branch the camera ranged once, near or far, a hold of 20 s for points ranged
+    # within 3 m, and a vehicle that hovers 8 s looking away from it
+    p = fused_planner("planner.camera_obstacle_memory_s=4", "planner.camera_obstacle_hold_s=20",
+                      "planner.camera_obstacle_hold_within_m=3")
+    p.step(T0, state(), camera_profile([(ranged_m, 0.0, 0.1)]), lidar([]))
+    for k in range(1, 81):
+        stamp = T0 + k * 100_000_000
+        p.step(stamp, state(stamp, yaw=math.pi), None, lidar([], stamp=stamp, yaw=math.pi))
+    kept = float(p.fast._field.at(np.array([[ranged_m - 0.1, 0.0]]))[0]) < 0.2
+    # THEN the near one is still there, the far one forgotten after the memory
+    assert kept == (ranged_m < 3.0)
+
+
 @pytest.mark.parametrize("lidar_sees_it", [False, True])
 def test_what_the_camera_ranges_where_the_lidar_saw_free_caps_the_speed_for_a_while(
         lidar_sees_it):
