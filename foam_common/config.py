@@ -241,17 +241,11 @@ class PlannerConfig:
         "obstacles where the lidar's beams passed freely (a limb above its plane, glass), "
         "as it ranges such things only a few metres off (0 = off; 3 m/s did not lift "
         "success at 4.5 m/s: docs/results.md)", lo=0.0, hi=30.0)
-    lidar_blind_course_in_view_deg: float = opt(
-        0.0, "foam planner with camera and lidar: while the lidar-blind trigger holds (as for "
-        "lidar_blind_speed_m_s), faster than a crawl only along courses this near the nose "
-        "(course_in_view_deg, but only where the lidar has been shown blind; 0 = off)",
-        lo=0.0, hi=180.0)
     lidar_blind_points: int = opt(
         8, "foam planner: camera obstacle points in one frame, each where the lidar saw free "
-        "space well past it, that set off the lidar-blind trigger (its speed cap, its course in "
-        "view)", lo=1, hi=1000)
+        "space well past it, that set off the lidar-blind speed cap", lo=1, hi=1000)
     lidar_blind_hold_s: float = opt(
-        3.0, "foam planner: the lidar-blind trigger holds this long after the last such "
+        3.0, "foam planner: the lidar-blind speed cap holds this long after the last such "
         "frame", lo=0.0, hi=60.0)
     camera_obstacle_memory_s: float = opt(4.0, "foam planner: the metric camera's obstacles "
                                           "count this long (the lidar's scans 1 s): it ranges "

@@ -279,7 +279,7 @@ class FastPlanner:
         self._cam_in_view_s = np.zeros(0)
         self._cam_ranged_m = np.zeros(0)  # how far off the camera was when it ranged each
         self._cam_aged_to_ns: int | None = None  # the newest stamp their ages count to
-        self._lidar_blind_until_ns = -1  # the lidar-blind trigger holds until then
+        self._lidar_blind_until_ns = -1  # the lidar-blind speed cap holds until then
         self._prev_course: float | None = None
         self._last_cmd: np.ndarray | None = None  # None: the vehicle keeps its velocity
         self._progress: deque[tuple[int, float]] = deque()
@@ -372,8 +372,7 @@ class FastPlanner:
         """Camera obstacles (world points) where the newest lidar scan saw free space well
         past them: what its plane misses (a limb above it) or its beams pass through
         (glass). Enough of them in one frame caps the speed for ``lidar_blind_hold_s``."""
-        if (self.cfg.lidar_blind_speed_m_s <= 0 and self.cfg.lidar_blind_course_in_view_deg <= 0) \
-                or not len(pts):
+        if self.cfg.lidar_blind_speed_m_s <= 0 or not len(pts):
             return  # (off by default: no work per camera frame)
         lidars = [s for s in self._scans if s[5] == "lidar"]
         if not lidars:
@@ -429,7 +428,7 @@ class FastPlanner:
         yaw = state.yaw_rad
         desired, escaping = self._escape(now_ns, dist_m, desired_rad, pos, goal_xy, field)
         lidar_blind = now_ns <= self._lidar_blind_until_ns
-        if lidar_blind and self.cfg.lidar_blind_speed_m_s > 0:
+        if lidar_blind:
             cap_m_s = min(cap_m_s, self.cfg.lidar_blind_speed_m_s)
         cap_m_s = min(cap_m_s, arrival_speed_m_s(
             pos, v0, goal_xy, GOAL_DECEL_SHARE * self.a_max,
@@ -451,12 +450,9 @@ class FastPlanner:
             free_along = np.zeros(len(courses))
         else:  # an empty field still has its sight limits (a lidar that sees the ground)
             clear, ok = self._admissible(now_ns - basis_ns, field, pos, v0, v_cmd, yaw)
-            in_view_deg = self.cfg.course_in_view_deg
-            if lidar_blind and self.cfg.lidar_blind_course_in_view_deg > 0:
-                in_view_deg = min(in_view_deg or 180.0, self.cfg.lidar_blind_course_in_view_deg)
-            if in_view_deg > 0:
+            if self.cfg.course_in_view_deg > 0:
                 # a course the camera is not looking along waits for the nose to turn to it
-                ok &= (np.abs(wrap_angle(cc - yaw)) <= math.radians(in_view_deg)) \
+                ok &= (np.abs(wrap_angle(cc - yaw)) <= math.radians(self.cfg.course_in_view_deg)) \
                     | (ss <= CREEP_M_S + 1e-9)
             free_along = self._free_along(field, pos, courses) if self.lookahead else \
                 np.full(len(courses), np.inf)
@@ -502,7 +498,7 @@ class FastPlanner:
         self._last_cmd = v_cmd[i]
         reason = "escape" if escaping else "dynamic window"
         return Choice(course, speed, course, int(ok.sum()), escaping,
-                      f"{reason}, lidar-blind" if lidar_blind else reason)
+                      f"{reason}, lidar-blind cap" if lidar_blind else reason)
 
     def _admissible(self, age_ns: int, field: DistanceField,
                     pos: np.ndarray, v0: np.ndarray, v_cmd: np.ndarray, yaw: float

@@ -474,7 +474,7 @@ def test_what_the_camera_ranges_where_the_lidar_saw_free_caps_the_speed_for_a_wh
     if lidar_sees_it:  # THEN where both sensors agree the way along x is flown at speed
         assert first.command.speed_m_s > 5.0 and "lidar-blind" not in first.decision.reason
     else:  # ... where only the camera sees it, at the cap, for the hold, and then not
-        assert first.command.speed_m_s <= 3.0 and "lidar-blind" in first.decision.reason
+        assert first.command.speed_m_s <= 3.0 and "lidar-blind cap" in first.decision.reason
         assert later.command.speed_m_s <= 3.0
         assert after.command.speed_m_s > 5.0 and "lidar-blind" not in after.decision.reason
 
@@ -490,21 +490,3 @@ def test_with_course_in_view_a_course_beside_the_nose_waits_for_the_nose(in_view
         assert out.command.yaw_rad < math.pi / 2 - math.radians(20)
     else:  # ... and without the option straight at the goal, sideways
         assert abs(out.command.course_rad) < math.radians(5) and out.command.speed_m_s > 5.0
-
-
-@pytest.mark.parametrize("lidar_sees_it", [False, True])
-def test_where_the_lidar_is_shown_blind_a_course_beside_the_nose_waits_for_the_nose(
-        lidar_sees_it):
-    # GIVEN the goal east, the vehicle hovering nose north, and a pane north-east that the
-    # camera ranges: seen by the lidar too (a wall), or not (glass)
-    pane = [(5.0, 3.0 + 0.2 * k, 0.05) for k in range(10)]
-    p = fused_planner("planner.lidar_blind_course_in_view_deg=40")
-    out = p.step(T0, state(yaw=math.pi / 2), camera_profile(pane),
-                 lidar(pane if lidar_sees_it else []))
-    off_nose = abs(wrap(out.command.course_rad - math.pi / 2))
-    if lidar_sees_it:  # THEN where both sensors agree it flies at the goal, sideways
-        assert abs(out.command.course_rad) < math.radians(5) and out.command.speed_m_s > 5.0
-        assert "lidar-blind" not in out.decision.reason
-    else:  # ... where only the camera sees it, fast only within 40 deg of the nose
-        assert off_nose <= math.radians(40) + 1e-6 or out.command.speed_m_s <= 0.6 + 1e-6
-        assert "lidar-blind" in out.decision.reason
