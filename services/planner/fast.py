@@ -13,7 +13,8 @@ multirotor's dynamics instead of a wheeled robot's arcs:
    had when the scan was taken (at 10 m/s a 0.1 s old scan is 1 m behind), and a
    Euclidean distance field is computed once per scan over the returns of the scans of
    the last ``SCAN_MEMORY_S`` (the metric camera's obstacles: ``camera_obstacle_memory_s``,
-   as it ranges a thin limb only now and then). The memory matters because the lidar tilts with the
+   as it ranges a thin limb only now and then; with ``camera_obstacle_hold_s`` that
+   memory counts only while the camera looks at them). The memory matters because the lidar tilts with the
    vehicle: accelerating at 7 m/s pitches the nose ~20 deg down and the beams ahead meet
    the ground 5 m out, so one scan alone neither sees the tree at 8 m nor the free
    space behind it, and judging by that scan alone made the vehicle brake, level off,
