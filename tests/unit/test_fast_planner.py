@@ -396,7 +396,7 @@ def test_beside_a_measuring_lidar_only_with_camera_frees_does_the_cameras_view_f
 def test_the_cameras_obstacles_outlive_the_lidars_scans_by_their_own_memory():
     # GIVEN a branch the camera ranged once 1.5 m ahead, then a hovering vehicle whose
     # lidar (whose plane misses it) scans on at 10 Hz and whose camera, still, ranges nothing
-    p = fused_planner("planner.camera_obstacle_memory_s=4")
+    p = fused_planner("planner.camera_obstacle_memory_s=4", "planner.camera_obstacle_hold_s=0")
     p.step(T0, state(), camera_profile([(1.5, 0.0, 0.1)]), lidar([]))
 
     def hover_until(t_s: float, start_s: float) -> float:
