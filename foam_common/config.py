@@ -261,6 +261,10 @@ class PlannerConfig:
         1000.0, "foam planner: camera_obstacle_hold_s only for obstacles the camera ranged "
         "this near (a point's error grows with its range; one ranged from afar and kept out "
         "of view can close a gap that is there)", lo=0.0, hi=1000.0)
+    camera_obstacle_hold_lidar_blind: bool = opt(
+        False, "foam planner: camera_obstacle_hold_s only for obstacles the lidar was blind "
+        "to when the camera ranged them (it saw free space well past them: glass, a limb "
+        "above its plane); a trunk the lidar sees it keeps seeing all round")
     lidar_only_speed_m_s: float = opt(3.0, "speed cap with the camera lost", lo=0.0, hi=30.0)
     camera_only_speed_m_s: float = opt(1.5, "speed cap with the lidar lost", lo=0.0, hi=30.0)
 

@@ -14,10 +14,10 @@ multirotor's dynamics instead of a wheeled robot's arcs:
    Euclidean distance field is computed once per scan over the returns of the scans of
    the last ``SCAN_MEMORY_S`` (the metric camera's obstacles: ``camera_obstacle_memory_s``,
    as it ranges a thin limb only now and then; with ``camera_obstacle_hold_s`` that
-   memory counts only while the camera looks at them). The memory matters because the lidar tilts with the
-   vehicle: accelerating at 7 m/s pitches the nose ~20 deg down and the beams ahead meet
-   the ground 5 m out, so one scan alone neither sees the tree at 8 m nor the free
-   space behind it, and judging by that scan alone made the vehicle brake, level off,
+   memory counts only while the camera looks at them). The memory matters because the
+   lidar tilts with the vehicle: accelerating at 7 m/s pitches the nose ~20 deg down and
+   the beams ahead meet the ground 5 m out, so one scan alone neither sees the tree at
+   8 m nor the free space behind it, and judging by that scan alone made the vehicle brake, level off,
    see again, accelerate and pitch down: a 3 Hz limit cycle of the speed.
 2. **Candidates.** Velocity commands: world courses every 5 deg all round, and the goal's
    own course, times speeds (the cruise speed, fractions of it, a creep speed).
@@ -279,6 +279,8 @@ class FastPlanner:
         self._cam_stamp_ns = np.zeros(0, np.int64)
         self._cam_in_view_s = np.zeros(0)
         self._cam_ranged_m = np.zeros(0)  # how far off the camera was when it ranged each
+        # per camera profile still in the scans: which of its points the lidar is blind to
+        self._cam_blind_by_stamp: dict[int, np.ndarray] = {}
         self._cam_aged_to_ns: int | None = None  # the newest stamp their ages count to
         self._lidar_blind_until_ns = -1  # the lidar-blind speed cap holds until then
         self._prev_course: float | None = None
@@ -329,8 +331,11 @@ class FastPlanner:
                     [self._cam_stamp_ns, np.full(len(old[1]), old[0], np.int64)])
                 self._cam_in_view_s = np.concatenate([self._cam_in_view_s,
                                                       np.zeros(len(old[1]))])
-                self._cam_ranged_m = np.concatenate(
-                    [self._cam_ranged_m, np.hypot(*(old[1] - old[2]).T)])
+                ranged_m = np.hypot(*(old[1] - old[2]).T)
+                blind = self._cam_blind_by_stamp.pop(old[0], None)
+                if blind is not None:  # what the lidar sees it keeps seeing all round
+                    ranged_m = np.where(blind, ranged_m, np.inf)
+                self._cam_ranged_m = np.concatenate([self._cam_ranged_m, ranged_m])
         self._age_camera_obstacles(newest)
         self._field = DistanceField(self._returns(), self._scans[-1][2])
 
@@ -369,24 +374,35 @@ class FastPlanner:
         return np.concatenate([np.zeros((0, 2))] + [s[1] for s in self._scans] +
                               [self._cam_pts])
 
-    def _note_lidar_blind(self, stamp_ns: int, pts: np.ndarray) -> None:
-        """Camera obstacles (world points) where the newest lidar scan saw free space well
-        past them: what its plane misses (a limb above it) or its beams pass through
-        (glass). Enough of them in one frame caps the speed for ``lidar_blind_hold_s``."""
-        if self.cfg.lidar_blind_speed_m_s <= 0 or not len(pts):
-            return  # (off by default: no work per camera frame)
+    def _lidar_blind_to(self, pts: np.ndarray) -> np.ndarray | None:
+        """Per camera obstacle (world points): does the newest lidar scan see free space
+        well past it — what its plane misses (a limb above it) or its beams pass through
+        (glass)? None without a lidar scan."""
         lidars = [s for s in self._scans if s[5] == "lidar"]
         if not lidars:
-            return
+            return None
         _, _, origin, yaw, seen, _ = lidars[-1]
         rel = pts - origin
         rng = np.hypot(rel[:, 0], rel[:, 1])
         b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - yaw, len(seen))
         spread = np.arange(-LIDAR_BLIND_SPREAD_BINS, LIDAR_BLIND_SPREAD_BINS + 1)
         lidar_free = seen[(b[:, None] + spread[None]) % len(seen)].min(axis=1)
-        blind = (rng <= LIDAR_BLIND_RANGE_M) & (lidar_free >= rng + LIDAR_BLIND_PAST_M)
-        if int(blind.sum()) >= self.cfg.lidar_blind_points:
-            self._lidar_blind_until_ns = stamp_ns + int(self.cfg.lidar_blind_hold_s * 1e9)
+        return (rng <= LIDAR_BLIND_RANGE_M) & (lidar_free >= rng + LIDAR_BLIND_PAST_M)
+
+    def _note_lidar_blind(self, stamp_ns: int, pts: np.ndarray) -> None:
+        """Enough camera obstacles in one frame that the lidar is blind to cap the speed for
+        ``lidar_blind_hold_s``; with ``camera_obstacle_hold_lidar_blind``, which of them
+        the hold may keep."""
+        cfg = self.cfg
+        cap, hold = cfg.lidar_blind_speed_m_s > 0, cfg.camera_obstacle_hold_lidar_blind
+        if not (cap or hold) or not len(pts):
+            return  # (off by default: no work per camera frame)
+        blind = self._lidar_blind_to(pts)
+        if hold:  # no lidar: nothing else remembers them
+            self._cam_blind_by_stamp[stamp_ns] = np.ones(len(pts), bool) if blind is None \
+                else blind
+        if cap and blind is not None and int(blind.sum()) >= cfg.lidar_blind_points:
+            self._lidar_blind_until_ns = stamp_ns + int(cfg.lidar_blind_hold_s * 1e9)
 
     def _remember(self, profile: SectorOccupancy) -> np.ndarray:
         """Keep the profile's returns (placed in the world, which it returns) and view."""

@@ -455,6 +455,24 @@ def test_the_hold_keeps_only_what_the_camera_ranged_near(ranged_m):
 
 
 @pytest.mark.parametrize("lidar_sees_it", [False, True])
+def test_the_hold_can_keep_only_what_the_lidar_is_blind_to(lidar_sees_it):
+    # GIVEN a branch the camera ranged 1.5 m off that the lidar saw too (a trunk) or saw
+    # past (a pane), a hold for what the lidar is blind to, and a vehicle that then hovers
+    # 8 s looking away, its lidar seeing nothing there any more (the trunk's returns are
+    # left out so that only the camera's memory is judged)
+    p = fused_planner("planner.camera_obstacle_memory_s=4", "planner.camera_obstacle_hold_s=20",
+                      "planner.camera_obstacle_hold_lidar_blind=true")
+    branch = [(1.5, 0.0, 0.1)]
+    p.step(T0, state(), camera_profile(branch), lidar(branch if lidar_sees_it else []))
+    for k in range(1, 81):
+        stamp = T0 + k * 100_000_000
+        p.step(stamp, state(stamp, yaw=math.pi), None, lidar([], stamp=stamp, yaw=math.pi))
+    kept = float(p.fast._field.at(np.array([[1.4, 0.0]]))[0]) < 0.2
+    # THEN only the one the lidar was blind to is held
+    assert kept == (not lidar_sees_it)
+
+
+@pytest.mark.parametrize("lidar_sees_it", [False, True])
 def test_what_the_camera_ranges_where_the_lidar_saw_free_caps_the_speed_for_a_while(
         lidar_sees_it):
     # GIVEN a pane 5 m off, beside the way, that the camera ranges: seen by the lidar too
