@@ -17,8 +17,8 @@ multirotor's dynamics instead of a wheeled robot's arcs:
    memory counts only while the camera looks at them). The memory matters because the
    lidar tilts with the vehicle: accelerating at 7 m/s pitches the nose ~20 deg down and
    the beams ahead meet the ground 5 m out, so one scan alone neither sees the tree at
-   8 m nor the free space behind it, and judging by that scan alone made the vehicle brake, level off,
-   see again, accelerate and pitch down: a 3 Hz limit cycle of the speed.
+   8 m nor the free space behind it, and judging by that scan alone made the vehicle
+   brake, level off, see again, accelerate and pitch down: a 3 Hz limit cycle of the speed.
 2. **Candidates.** Velocity commands: world courses every 5 deg all round, and the goal's
    own course, times speeds (the cruise speed, fractions of it, a creep speed).
 3. **Rollout.** Each candidate is flown with the vehicle's velocity loop: a first-order
