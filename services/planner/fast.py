@@ -43,9 +43,11 @@ multirotor's dynamics instead of a wheeled robot's arcs:
 6. **Nothing admissible**: brake (speed 0) with the nose on the longest free course, so
    the camera looks where the vehicle will go next.
 
-Two options, off by default (measured in docs/results.md, "Session 11"): a speed cap while
-the camera ranges obstacles where the lidar saw free space well past them
-(``lidar_blind_speed_m_s``), and fast courses only near the nose (``course_in_view_deg``).
+Options off by default (measured in docs/results.md, "Session 11" and "Session 12"): a
+speed cap while the camera ranges obstacles where the lidar saw free space well past them
+(``lidar_blind_speed_m_s``), fast courses only near the nose (``course_in_view_deg``), and
+the camera's obstacles held while out of its view (``camera_obstacle_hold_s``, with
+``camera_obstacle_hold_within_m`` and ``camera_obstacle_hold_lidar_blind``).
 
 Escape (``escape``): no progress for a while means a trap (a bugtrap's U, a dead end in
 town) that no local choice leaves. Then the desired course comes from a wavefront over
