@@ -253,17 +253,17 @@ class PlannerConfig:
                                           "stopped before one sees no parallax", lo=0.0,
                                           hi=60.0)
     camera_obstacle_hold_s: float = opt(
-        0.0, "foam planner: with this set, camera_obstacle_memory_s counts only while an "
+        20.0, "foam planner: with this set, camera_obstacle_memory_s counts only while an "
         "obstacle is in the camera's view (after its scan's own 1 s), and one out of view is "
         "kept up to this long (the camera cannot range again what it does not look at; 0 = "
-        "off: the memory counts all the time; 20 lifted glass on tuning seeds, slower: "
-        "docs/results.md, Session 12)", lo=0.0, hi=600.0)
+        "off: the memory counts all the time; 20 s: glass 84 -> 98 %, forest-limbs 80 -> 92 % "
+        "on the published seeds, a tenth slower: docs/results.md, Session 12)", lo=0.0, hi=600.0)
     camera_obstacle_hold_within_m: float = opt(
         1000.0, "foam planner: camera_obstacle_hold_s only for obstacles the camera ranged "
         "this near (a point's error grows with its range; one ranged from afar and kept out "
         "of view can close a gap that is there; 1000 = all)", lo=0.0, hi=1000.0)
     camera_obstacle_hold_lidar_blind: bool = opt(
-        False, "foam planner: camera_obstacle_hold_s only for obstacles the lidar was blind "
+        True, "foam planner: camera_obstacle_hold_s only for obstacles the lidar was blind "
         "to when the camera ranged them (it saw free space well past them: glass, a limb "
         "above its plane); a trunk the lidar sees it keeps seeing all round")
     lidar_only_speed_m_s: float = opt(3.0, "speed cap with the camera lost", lo=0.0, hi=30.0)
