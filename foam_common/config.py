@@ -257,7 +257,8 @@ class PlannerConfig:
         "obstacle is in the camera's view (after its scan's own 1 s), and one out of view is "
         "kept up to this long (the camera cannot range again what it does not look at; 0 = "
         "off: the memory counts all the time; 20 s: glass 84 -> 98 %, forest-limbs 80 -> 92 % "
-        "on the published seeds, slower; forest-dense 100 -> 96 %: docs/results.md, Session 12)", lo=0.0, hi=600.0)
+        "on the published seeds, slower; forest-dense 100 -> 96 %: docs/results.md, "
+        "Session 12)", lo=0.0, hi=600.0)
     camera_obstacle_hold_within_m: float = opt(
         1000.0, "foam planner: camera_obstacle_hold_s only for obstacles the camera ranged "
         "this near (a point's error grows with its range; one ranged from afar and kept out "
