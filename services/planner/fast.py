@@ -43,11 +43,12 @@ multirotor's dynamics instead of a wheeled robot's arcs:
 6. **Nothing admissible**: brake (speed 0) with the nose on the longest free course, so
    the camera looks where the vehicle will go next.
 
-Options off by default (measured in docs/results.md, "Session 11" and "Session 12"): a
-speed cap while the camera ranges obstacles where the lidar saw free space well past them
-(``lidar_blind_speed_m_s``), fast courses only near the nose (``course_in_view_deg``), and
-the camera's obstacles held while out of its view (``camera_obstacle_hold_s``, with
-``camera_obstacle_hold_within_m`` and ``camera_obstacle_hold_lidar_blind``).
+The camera's obstacles the lidar is blind to are held while out of the camera's view
+(``camera_obstacle_hold_s``, ``camera_obstacle_hold_lidar_blind``, on by default;
+``camera_obstacle_hold_within_m``). Options off by default (measured in docs/results.md,
+"Session 11" and "Session 12"): a speed cap while the camera ranges obstacles where the
+lidar saw free space well past them (``lidar_blind_speed_m_s``), and fast courses only near
+the nose (``course_in_view_deg``).
 
 Escape (``escape``): no progress for a while means a trap (a bugtrap's U, a dead end in
 town) that no local choice leaves. Then the desired course comes from a wavefront over
@@ -280,7 +281,7 @@ class FastPlanner:
         self._cam_pts = np.zeros((0, 2))
         self._cam_stamp_ns = np.zeros(0, np.int64)
         self._cam_in_view_s = np.zeros(0)
-        self._cam_ranged_m = np.zeros(0)  # how far off the camera was when it ranged each
+        self._cam_holdable = np.zeros(0, bool)  # camera_obstacle_hold_s applies to it
         # per camera profile still in the scans: which of its points the lidar is blind to
         self._cam_blind_by_stamp: dict[int, np.ndarray] = {}
         self._cam_aged_to_ns: int | None = None  # the newest stamp their ages count to
@@ -333,11 +334,14 @@ class FastPlanner:
                     [self._cam_stamp_ns, np.full(len(old[1]), old[0], np.int64)])
                 self._cam_in_view_s = np.concatenate([self._cam_in_view_s,
                                                       np.zeros(len(old[1]))])
-                ranged_m = np.hypot(*(old[1] - old[2]).T)
+                # ranged near (a point's error grows with its range) and, with the
+                # lidar-blind test, unseen by the lidar (what it sees it keeps seeing)
+                holdable = np.hypot(*(old[1] - old[2]).T) <= \
+                    self.cfg.camera_obstacle_hold_within_m
                 blind = self._cam_blind_by_stamp.pop(old[0], None)
-                if blind is not None:  # what the lidar sees it keeps seeing all round
-                    ranged_m = np.where(blind, ranged_m, np.inf)
-                self._cam_ranged_m = np.concatenate([self._cam_ranged_m, ranged_m])
+                if blind is not None:
+                    holdable &= blind
+                self._cam_holdable = np.concatenate([self._cam_holdable, holdable])
         self._age_camera_obstacles(newest)
         self._field = DistanceField(self._returns(), self._scans[-1][2])
 
@@ -358,17 +362,16 @@ class FastPlanner:
                 in_view = np.abs(wrap_angle(bearing - yaw)) <= self.hfov / 2
                 step_s = max(0.0, (newest_ns - self._cam_aged_to_ns) / 1e9)
                 self._cam_in_view_s = self._cam_in_view_s + np.where(in_view, step_s, 0.0)
-            # the hold only for points ranged near (their error grows with the range)
-            hold_s = np.where(self._cam_ranged_m <= cfg.camera_obstacle_hold_within_m,
+            hold_s = np.where(self._cam_holdable,
                               max(cfg.camera_obstacle_hold_s, cfg.camera_obstacle_memory_s),
                               cfg.camera_obstacle_memory_s)
             keep = (self._cam_in_view_s <= cfg.camera_obstacle_memory_s) & \
                 (age_ns <= hold_s * 1e9)
         self._cam_aged_to_ns = newest_ns
         if not keep.all():
-            self._cam_pts, self._cam_stamp_ns, self._cam_in_view_s, self._cam_ranged_m = \
+            self._cam_pts, self._cam_stamp_ns, self._cam_in_view_s, self._cam_holdable = \
                 self._cam_pts[keep], self._cam_stamp_ns[keep], self._cam_in_view_s[keep], \
-                self._cam_ranged_m[keep]
+                self._cam_holdable[keep]
 
     def _returns(self) -> np.ndarray:
         """Every remembered obstacle point in the world (N, 2): the scans' returns and the
