@@ -267,6 +267,10 @@ class PlannerConfig:
         True, "foam planner: camera_obstacle_hold_s only for obstacles the lidar was blind "
         "to when the camera ranged them (it saw free space well past them: glass, a limb "
         "above its plane); a trunk the lidar sees it keeps seeing all round")
+    camera_obstacle_hold_lidar_past_m: float = opt(
+        1.0, "foam planner: with camera_obstacle_hold_lidar_blind, the lidar is blind to a "
+        "camera obstacle when it saw free at least this far past it (a camera point short "
+        "of a trunk's bark by less passes as the trunk)", lo=0.0, hi=20.0)
     lidar_only_speed_m_s: float = opt(3.0, "speed cap with the camera lost", lo=0.0, hi=30.0)
     camera_only_speed_m_s: float = opt(1.5, "speed cap with the lidar lost", lo=0.0, hi=30.0)
 

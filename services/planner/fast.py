@@ -379,10 +379,11 @@ class FastPlanner:
         return np.concatenate([np.zeros((0, 2))] + [s[1] for s in self._scans] +
                               [self._cam_pts])
 
-    def _lidar_blind_to(self, pts: np.ndarray) -> np.ndarray | None:
+    def _lidar_blind_to(self, pts: np.ndarray, past_m: float = LIDAR_BLIND_PAST_M
+                        ) -> np.ndarray | None:
         """Per camera obstacle (world points): does the newest lidar scan see free space
-        well past it — what its plane misses (a limb above it) or its beams pass through
-        (glass)? None without a lidar scan."""
+        ``past_m`` past it — what its plane misses (a limb above it) or its beams pass
+        through (glass)? None without a lidar scan."""
         lidars = [s for s in self._scans if s[5] == "lidar"]
         if not lidars:
             return None
@@ -392,22 +393,24 @@ class FastPlanner:
         b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - yaw, len(seen))
         spread = np.arange(-LIDAR_BLIND_SPREAD_BINS, LIDAR_BLIND_SPREAD_BINS + 1)
         lidar_free = seen[(b[:, None] + spread[None]) % len(seen)].min(axis=1)
-        return (rng <= LIDAR_BLIND_RANGE_M) & (lidar_free >= rng + LIDAR_BLIND_PAST_M)
+        return (rng <= LIDAR_BLIND_RANGE_M) & (lidar_free >= rng + past_m)
 
     def _note_lidar_blind(self, stamp_ns: int, pts: np.ndarray) -> None:
         """Enough camera obstacles in one frame that the lidar is blind to cap the speed for
         ``lidar_blind_hold_s``; with ``camera_obstacle_hold_lidar_blind``, which of them
-        the hold may keep."""
+        the hold may keep (the lidar blind ``camera_obstacle_hold_lidar_past_m`` past)."""
         cfg = self.cfg
         cap, hold = cfg.lidar_blind_speed_m_s > 0, cfg.camera_obstacle_hold_lidar_blind
         if not (cap or hold) or not len(pts):
             return  # (off by default: no work per camera frame)
-        blind = self._lidar_blind_to(pts)
         if hold:  # no lidar: nothing else remembers them
+            blind = self._lidar_blind_to(pts, cfg.camera_obstacle_hold_lidar_past_m)
             self._cam_blind_by_stamp[stamp_ns] = np.ones(len(pts), bool) if blind is None \
                 else blind
-        if cap and blind is not None and int(blind.sum()) >= cfg.lidar_blind_points:
-            self._lidar_blind_until_ns = stamp_ns + int(cfg.lidar_blind_hold_s * 1e9)
+        if cap:
+            blind = self._lidar_blind_to(pts)
+            if blind is not None and int(blind.sum()) >= cfg.lidar_blind_points:
+                self._lidar_blind_until_ns = stamp_ns + int(cfg.lidar_blind_hold_s * 1e9)
 
     def _remember(self, profile: SectorOccupancy) -> np.ndarray:
         """Keep the profile's returns (placed in the world, which it returns) and view."""
