@@ -268,7 +268,10 @@ class CameraCore:
         hfov = self.hfov
         if self._frames and self._frames[-1][0].shape != frame.shape:
             self.reset()  # a resolution change invalidates every track
-        if self._frames and np.array_equal(self._frames[-1][0], frame):
+        prev = self._frames[-1][0] if self._frames else None
+        # (a sample of the pixels first: a new frame differs in it, and that is cheap)
+        if prev is not None and np.array_equal(prev.reshape(-1)[::97], frame.reshape(-1)[::97]) \
+                and np.array_equal(prev, frame):
             # the very same pixels again: a driver re-sending its last buffer (a real
             # sensor's noise never repeats a frame). No flow would read as "all free".
             self.frozen_frames += 1

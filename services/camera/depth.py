@@ -140,9 +140,11 @@ def refine_rotations(d1: np.ndarray, d0: np.ndarray, b: np.ndarray, group: np.nd
     starts = np.cumsum(counts) - counts
     lo, hi = starts + (counts - 1) // 2, starts + counts // 2
     weight = np.ones(len(gid))
-    for _ in range(3):
+    for reweighted in range(3):
         a = (onehot @ (outer * weight[:, None])).reshape(-1, 3, 3) + prior
         w = np.linalg.solve(a, -(onehot @ (ge * weight[:, None]))[:, :, None])[:, :, 0]
+        if reweighted == 2:
+            break
         r = np.abs(e0 + np.einsum("ni,ni->n", g, w[gid]))
         ordered = r[np.lexsort((r, gid))]
         mad = (ordered[lo] + ordered[hi]) / 2 + 1e-9
@@ -184,13 +186,19 @@ def looming_ranges(now_px: np.ndarray, d0: np.ndarray, r_now: np.ndarray, t: np.
     # old rays in the current camera frame (R^T d, row-wise)
     old_px, ahead = project_px(d0 @ r_now, s)
     t_z = t @ r_now[:, 2]  # how far each feature's old camera was behind along the axis
-    # only the wanted features' rows: (W, N)
-    s1 = np.linalg.norm(now_px[rows, None] - now_px[None], axis=2)
-    s0 = np.linalg.norm(old_px[rows, None] - old_px[None], axis=2)
+    # only the wanted features' rows, and only the columns of features near one of them:
+    # (W, C)
+    du, dv = now_px[rows, 0, None] - now_px[None, :, 0], now_px[rows, 1, None] - now_px[None, :, 1]
+    s1 = np.sqrt(du * du + dv * dv)
+    near = (s1 >= LOOM_MIN_SEPARATION_PX) & (s1 <= LOOM_NEIGHBOUR_PX)
+    cols = np.flatnonzero(near.any(axis=0))
+    s1, near = s1[:, cols], near[:, cols]
+    du, dv = old_px[rows, 0, None] - old_px[None, cols, 0], \
+        old_px[rows, 1, None] - old_px[None, cols, 1]
+    s0 = np.sqrt(du * du + dv * dv)
     growth = s1 - s0
-    pair = (s1 >= LOOM_MIN_SEPARATION_PX) & (s1 <= LOOM_NEIGHBOUR_PX) & \
-        (group[rows, None] == group[None]) & ahead[rows, None] & ahead[None] & \
-        (growth >= LOOM_MIN_GROWTH_PX) & (t_z[rows, None] > MIN_BASELINE_M)
+    pair = near & (group[rows, None] == group[None, cols]) & ahead[rows, None] & \
+        ahead[None, cols] & (growth >= LOOM_MIN_GROWTH_PX) & (t_z[rows, None] > MIN_BASELINE_M)
     count = pair.sum(axis=1)
     enough = count >= 2
     if not enough.any():

@@ -132,6 +132,11 @@ def test_the_core_publishes_a_profile_with_poses_and_eq1_alone_without():
     assert a.occupancy == b.occupancy  # eq. 1 is untouched by the depth
     assert metric.process(frame, 11 * 33_333_333) is None  # the same frame again: frozen
     assert metric.frozen_frames == 1
+    # AND one pixel changed where the cheap sample does not look is a new frame
+    nudged = frame.copy()
+    nudged[0, 1] ^= 1
+    assert metric.process(nudged, 12 * 33_333_333) is not None
+    assert metric.frozen_frames == 1
 
 
 def test_a_patch_at_the_focus_of_expansion_is_ranged_by_its_looming():
