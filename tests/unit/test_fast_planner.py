@@ -472,6 +472,24 @@ def test_the_hold_can_keep_only_what_the_lidar_is_blind_to(lidar_sees_it):
     assert kept == (not lidar_sees_it)
 
 
+@pytest.mark.parametrize("past_m", [1.0, 2.5])
+def test_a_camera_point_short_of_what_the_lidar_sees_is_held_only_past_the_margin(past_m):
+    # GIVEN a trunk the lidar sees 3.5 m off and the camera ranged 1.5 m short of its bark
+    # (at 2 m), the hold for what the lidar is blind to with a margin of 1 m or 2.5 m, and a
+    # vehicle that then hovers 8 s looking away (the lidar's returns left out, as above)
+    p = fused_planner("planner.camera_obstacle_memory_s=4", "planner.camera_obstacle_hold_s=20",
+                      "planner.camera_obstacle_hold_lidar_blind=true",
+                      f"planner.camera_obstacle_hold_lidar_past_m={past_m}")
+    p.step(T0, state(), camera_profile([(2.0, 0.0, 0.1)]), lidar([(3.5, 0.0, 0.1)]))
+    for k in range(1, 81):
+        stamp = T0 + k * 100_000_000
+        p.step(stamp, state(stamp, yaw=math.pi), None, lidar([], stamp=stamp, yaw=math.pi))
+    kept = float(p.fast._field.at(np.array([[1.9, 0.0]]))[0]) < 0.2
+    # THEN 1.5 m of free view past it makes it lidar-blind for the 1 m margin only: the
+    # 2.5 m margin takes it for the trunk, mis-ranged, and forgets it on the clock
+    assert kept == (past_m < 1.5)
+
+
 @pytest.mark.parametrize("lidar_sees_it", [False, True])
 def test_what_the_camera_ranges_where_the_lidar_saw_free_caps_the_speed_for_a_while(
         lidar_sees_it):
