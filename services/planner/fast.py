@@ -402,7 +402,7 @@ class FastPlanner:
         cfg = self.cfg
         cap, hold = cfg.lidar_blind_speed_m_s > 0, cfg.camera_obstacle_hold_lidar_blind
         if not (cap or hold) or not len(pts):
-            return  # (off by default: no work per camera frame)
+            return  # (both off: no work per camera frame)
         if hold:  # no lidar: nothing else remembers them
             blind = self._lidar_blind_to(pts, cfg.camera_obstacle_hold_lidar_past_m)
             self._cam_blind_by_stamp[stamp_ns] = np.ones(len(pts), bool) if blind is None \
