@@ -91,13 +91,12 @@ def bench_camera(frames: list[np.ndarray]) -> dict:
     unrefined_cfg = load_config(overrides=["camera.mode=foam", "camera.lk_refine=false"],
                                 env={})
     unrefined = CameraCore(unrefined_cfg.camera, unrefined_cfg.sectors)
-    # the same with each live track searched from its predicted position over one pyramid
-    # level (camera.lk_predict, off by default)
-    predicted_cfg = load_config(overrides=["camera.mode=foam", "camera.lk_predict=true"],
-                                env={})
-    predicted = CameraCore(predicted_cfg.camera, predicted_cfg.sectors)
+    # the same with every track searched over the whole pyramid from zero motion (without
+    # camera.lk_predict, on by default since session 13)
+    full_cfg = load_config(overrides=["camera.mode=foam", "camera.lk_predict=false"], env={})
+    full_pyramid = CameraCore(full_cfg.camera, full_cfg.sectors)
     naive = NaiveCamera()
-    ours_ms, paper_ms, naive_ms, metric_ms, unrefined_ms, predicted_ms = \
+    ours_ms, paper_ms, naive_ms, metric_ms, unrefined_ms, full_ms = \
         [], [], [], [], [], []
     for k, f in enumerate(frames):
         t0 = time.perf_counter()
@@ -113,7 +112,7 @@ def bench_camera(frames: list[np.ndarray]) -> dict:
         t4 = time.perf_counter()
         unrefined.process(f, k * 33_333_333, pose=pose)
         t5 = time.perf_counter()
-        predicted.process(f, k * 33_333_333, pose=pose)
+        full_pyramid.process(f, k * 33_333_333, pose=pose)
         t6 = time.perf_counter()
         if k >= 5:  # warm-up: the tracks and the reference's history fill
             ours_ms.append((t1 - t0) * 1e3)
@@ -121,7 +120,7 @@ def bench_camera(frames: list[np.ndarray]) -> dict:
             paper_ms.append((t3 - t2) * 1e3)
             metric_ms.append((t4 - t3) * 1e3)
             unrefined_ms.append((t5 - t4) * 1e3)
-            predicted_ms.append((t6 - t5) * 1e3)
+            full_ms.append((t6 - t5) * 1e3)
     ours, ref = statistics.median(ours_ms), statistics.median(naive_ms)
     return {"camera_ms_median": round(ours, 3), "camera_naive_ms_median": round(ref, 3),
             "camera_ratio": round(ours / ref, 3),
@@ -129,7 +128,7 @@ def bench_camera(frames: list[np.ndarray]) -> dict:
             "camera_metric_ms_median": round(statistics.median(metric_ms), 3),
             "camera_metric_ratio": round(statistics.median(metric_ms) / ref, 3),
             "camera_metric_unrefined_ms_median": round(statistics.median(unrefined_ms), 3),
-            "camera_metric_predicted_ms_median": round(statistics.median(predicted_ms), 3)}
+            "camera_metric_full_pyramid_ms_median": round(statistics.median(full_ms), 3)}
 
 
 def bench_lidar(n: int) -> dict:

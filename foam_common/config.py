@@ -96,10 +96,11 @@ class CameraConfig:
                                  "resolution in a small window (auto: foam): a glass pane's "
                                  "markings are tracked, not the background seen through it")
     lk_refine_px: int = opt(7, "the refinement's window side", lo=3, hi=63)
-    lk_predict: bool = opt(False, "start each live track where its last frame's motion puts "
+    lk_predict: bool = opt(True, "start each live track where its last frame's motion puts "
                            "it and search only lk_predict_levels pyramid levels, the full "
-                           "pyramid where that fails (VINS-Mono's recipe): 17 % less camera "
-                           "time, no gain in glass flights (docs/results.md)")
+                           "pyramid where that fails (VINS-Mono's recipe): a fifth less camera "
+                           "time, the same flights within the seeds' spread (docs/results.md, "
+                           "Session 13)")
     lk_predict_levels: int = opt(1, "pyramid levels of a predicted track's search", lo=0, hi=8)
     flow_frames: int = opt(3, "frames a feature is tracked over ('the past three frames')",
                            lo=1, hi=10)
@@ -268,7 +269,7 @@ class PlannerConfig:
         "to when the camera ranged them (it saw free space well past them: glass, a limb "
         "above its plane); a trunk the lidar sees it keeps seeing all round")
     camera_obstacle_hold_lidar_past_m: float = opt(
-        1.0, "foam planner: with camera_obstacle_hold_lidar_blind, the lidar is blind to a "
+        2.5, "foam planner: with camera_obstacle_hold_lidar_blind, the lidar is blind to a "
         "camera obstacle when it saw free at least this far past it (a camera point short "
         "of a trunk's bark by less passes as the trunk)", lo=0.0, hi=20.0)
     lidar_only_speed_m_s: float = opt(3.0, "speed cap with the camera lost", lo=0.0, hi=30.0)
