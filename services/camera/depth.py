@@ -84,6 +84,18 @@ class FeatureDepth:
     parallax_rad: np.ndarray  # the angle between its two rays (negative: diverging)
 
 
+def _norm(v: np.ndarray) -> np.ndarray:
+    """Row norms of (N, 3): np.linalg.norm's arithmetic, without its overhead per call (a
+    frame makes a dozen such calls on a few hundred rows)."""
+    return np.sqrt(np.add.reduce(v * v, axis=1))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row cross products of (N, 3): np.cross's arithmetic, without its overhead."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+
+
 def camera_matrix_enu(pose: Pose) -> np.ndarray:
     """Camera (x right, y down, z forward) vectors to ENU."""
     return pose.enu_from_flu() @ FLU_FROM_CAMERA
@@ -94,7 +106,7 @@ def rays_enu(px: np.ndarray, s: DepthSettings, r_wc: np.ndarray) -> np.ndarray:
     ray = np.stack([(px[:, 0] - s.cx_px) / s.focal_px, (px[:, 1] - s.cy_px) / s.focal_px,
                     np.ones(len(px))], axis=1)
     d = ray @ r_wc.T if r_wc.ndim == 2 else np.einsum("nij,nj->ni", r_wc, ray)
-    return d / np.linalg.norm(d, axis=1, keepdims=True)
+    return d / _norm(d)[:, None]
 
 
 def project_px(pc: np.ndarray, s: DepthSettings) -> tuple[np.ndarray, np.ndarray]:
@@ -129,8 +141,8 @@ def refine_rotations(d1: np.ndarray, d0: np.ndarray, b: np.ndarray, group: np.nd
     d1, d0, b = d1[sel], d0[sel], b[sel]
     # (G, N): a group's sums are one matrix product
     onehot = (gid[None, :] == np.arange(len(counts))[:, None]).astype(np.float64)
-    scale = np.maximum(onehot @ np.linalg.norm(b, axis=1) / counts, 1e-6)[gid]
-    e0 = np.einsum("ni,ni->n", b, np.cross(d1, d0)) / scale
+    scale = np.maximum(onehot @ _norm(b) / counts, 1e-6)[gid]
+    e0 = np.einsum("ni,ni->n", b, _cross(d1, d0)) / scale
     g = (np.einsum("ni,ni->n", d1, d0)[:, None] * b -
          np.einsum("ni,ni->n", b, d0)[:, None] * d1) / scale[:, None]
     outer = (g[:, :, None] * g[:, None, :]).reshape(-1, 9)
@@ -159,8 +171,8 @@ def _rotate_rays(d: np.ndarray, group: np.ndarray, d_ref: np.ndarray, b: np.ndar
     (:func:`refine_rotations`); the corrected rays and each feature's correction ``w``
     (N, 3)."""
     w_all = refine_rotations(d_ref, d, b, group)
-    rotated = d + np.cross(w_all, d)
-    return rotated / np.linalg.norm(rotated, axis=1, keepdims=True), w_all
+    rotated = d + _cross(w_all, d)
+    return rotated / _norm(rotated)[:, None], w_all
 
 
 def looming_ranges(now_px: np.ndarray, d0: np.ndarray, r_now: np.ndarray, t: np.ndarray,
@@ -252,7 +264,7 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
     l1 = (bd1 - cos_a * bd0) / det
     l0 = (cos_a * bd1 - bd0) / det
     alpha = np.arccos(cos_a)
-    b_perp = np.linalg.norm(np.cross(b, d1), axis=1)
+    b_perp = _norm(_cross(b, d1))
     sigma = s.noise_px / s.focal_px
     moved = b_perp > MIN_BASELINE_M
     converging = (l1 > 0) & (l0 > 0)
@@ -262,7 +274,7 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
     consistent = moved & (signed > -2 * math.sqrt(2) * sigma)
     metric = consistent & converging & (rel <= s.max_rel_error)
     if old_group is not None:  # near the focus of expansion: the looming of neighbours
-        motion = -b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-9)
+        motion = -b / np.maximum(_norm(b)[:, None], 1e-9)
         cone = np.einsum("ni,ni->n", motion, d1) >= LOOM_CONE_COS
         loom_r, loom_rel = looming_ranges(now_px, d0, r_now, c1 - c_old, old_group,
                                           consistent & ~metric & cone, s)
@@ -275,7 +287,7 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
         rel_mid = x - c_mid
         if w_mid is not None:  # the mid frame's rotation, refined the same way: its
             # true camera is (I + [w]x) R_mid, so a point is seen as R_mid^T (I - [w]x) p
-            rel_mid = rel_mid - np.cross(w_mid, rel_mid)
+            rel_mid = rel_mid - _cross(w_mid, rel_mid)
         # world -> mid camera (R^T)
         uv, ahead = project_px(np.einsum("nji,nj->ni", r_mid, rel_mid), s)
         err = np.hypot(uv[:, 0] - mid_px[:, 0], uv[:, 1] - mid_px[:, 1])
