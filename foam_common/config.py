@@ -257,9 +257,9 @@ class PlannerConfig:
         20.0, "foam planner: with this set, camera_obstacle_memory_s counts only while an "
         "obstacle is in the camera's view (after its scan's own 1 s), and one out of view is "
         "kept up to this long (the camera cannot range again what it does not look at; 0 = "
-        "off: the memory counts all the time; 20 s: glass 84 -> 98 %, forest-limbs 80 -> 92 % "
-        "on the published seeds, slower; forest-dense 100 -> 96 %: docs/results.md, "
-        "Session 12)", lo=0.0, hi=600.0)
+        "off: the memory counts all the time; 20 s: glass 84 -> 94-98 %, forest-limbs 80 -> "
+        "92-96 % on the published seeds: docs/results.md, Sessions 12 and 13)", lo=0.0,
+        hi=600.0)
     camera_obstacle_hold_within_m: float = opt(
         1000.0, "foam planner: camera_obstacle_hold_s only for obstacles the camera ranged "
         "this near (a point's error grows with its range; one ranged from afar and kept out "
@@ -271,7 +271,8 @@ class PlannerConfig:
     camera_obstacle_hold_lidar_past_m: float = opt(
         2.5, "foam planner: with camera_obstacle_hold_lidar_blind, the lidar is blind to a "
         "camera obstacle when it saw free at least this far past it (a camera point short "
-        "of a trunk's bark by less passes as the trunk)", lo=0.0, hi=20.0)
+        "of a trunk's bark by less passes as the trunk; 1 -> 2.5 m: forest-dense tuning "
+        "seeds 22.6 -> 20.0 s a flight, docs/results.md, Session 13)", lo=0.0, hi=20.0)
     lidar_only_speed_m_s: float = opt(3.0, "speed cap with the camera lost", lo=0.0, hi=30.0)
     camera_only_speed_m_s: float = opt(1.5, "speed cap with the lidar lost", lo=0.0, hi=30.0)
 
