@@ -379,11 +379,11 @@ class FastPlanner:
         return np.concatenate([np.zeros((0, 2))] + [s[1] for s in self._scans] +
                               [self._cam_pts])
 
-    def _lidar_blind_to(self, pts: np.ndarray, past_m: float = LIDAR_BLIND_PAST_M
-                        ) -> np.ndarray | None:
-        """Per camera obstacle (world points): does the newest lidar scan see free space
-        ``past_m`` past it — what its plane misses (a limb above it) or its beams pass
-        through (glass)? None without a lidar scan."""
+    def _lidar_free_past(self, pts: np.ndarray) -> np.ndarray | None:
+        """Per camera obstacle (world points): how far the newest lidar scan saw free space
+        past it (negative: short of it; -inf beyond the test's range) — what its plane
+        misses (a limb above it) or its beams pass through (glass) it sees past. None
+        without a lidar scan."""
         lidars = [s for s in self._scans if s[5] == "lidar"]
         if not lidars:
             return None
@@ -393,24 +393,24 @@ class FastPlanner:
         b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - yaw, len(seen))
         spread = np.arange(-LIDAR_BLIND_SPREAD_BINS, LIDAR_BLIND_SPREAD_BINS + 1)
         lidar_free = seen[(b[:, None] + spread[None]) % len(seen)].min(axis=1)
-        return (rng <= LIDAR_BLIND_RANGE_M) & (lidar_free >= rng + past_m)
+        return np.where(rng <= LIDAR_BLIND_RANGE_M, lidar_free - rng, -np.inf)
 
     def _note_lidar_blind(self, stamp_ns: int, pts: np.ndarray) -> None:
-        """Enough camera obstacles in one frame that the lidar is blind to cap the speed for
-        ``lidar_blind_hold_s``; with ``camera_obstacle_hold_lidar_blind``, which of them
-        the hold may keep (the lidar blind ``camera_obstacle_hold_lidar_past_m`` past)."""
+        """Enough camera obstacles in one frame that the lidar is blind to (free
+        ``LIDAR_BLIND_PAST_M`` past them) cap the speed for ``lidar_blind_hold_s``; with
+        ``camera_obstacle_hold_lidar_blind``, which of them the hold may keep (free
+        ``camera_obstacle_hold_lidar_past_m`` past them)."""
         cfg = self.cfg
         cap, hold = cfg.lidar_blind_speed_m_s > 0, cfg.camera_obstacle_hold_lidar_blind
         if not (cap or hold) or not len(pts):
             return  # (both off: no work per camera frame)
+        past_m = self._lidar_free_past(pts)
         if hold:  # no lidar: nothing else remembers them
-            blind = self._lidar_blind_to(pts, cfg.camera_obstacle_hold_lidar_past_m)
-            self._cam_blind_by_stamp[stamp_ns] = np.ones(len(pts), bool) if blind is None \
-                else blind
-        if cap:
-            blind = self._lidar_blind_to(pts)
-            if blind is not None and int(blind.sum()) >= cfg.lidar_blind_points:
-                self._lidar_blind_until_ns = stamp_ns + int(cfg.lidar_blind_hold_s * 1e9)
+            self._cam_blind_by_stamp[stamp_ns] = np.ones(len(pts), bool) if past_m is None \
+                else past_m >= cfg.camera_obstacle_hold_lidar_past_m
+        if cap and past_m is not None and \
+                int((past_m >= LIDAR_BLIND_PAST_M).sum()) >= cfg.lidar_blind_points:
+            self._lidar_blind_until_ns = stamp_ns + int(cfg.lidar_blind_hold_s * 1e9)
 
     def _remember(self, profile: SectorOccupancy) -> np.ndarray:
         """Keep the profile's returns (placed in the world, which it returns) and view."""
