@@ -399,14 +399,16 @@ class FastPlanner:
         """Enough camera obstacles in one frame that the lidar is blind to (free
         ``LIDAR_BLIND_PAST_M`` past them) cap the speed for ``lidar_blind_hold_s``; with
         ``camera_obstacle_hold_lidar_blind``, which of them the hold may keep (free
-        ``camera_obstacle_hold_lidar_past_m`` past them)."""
+        ``camera_obstacle_hold_lidar_past_m`` past them). Without a lidar scan none: the
+        test has nothing to ask, and holding every point the camera alone ranged kept its
+        mis-ranged ones for 20 s (camera-only and lidar-loss flights: slower, timeouts)."""
         cfg = self.cfg
         cap, hold = cfg.lidar_blind_speed_m_s > 0, cfg.camera_obstacle_hold_lidar_blind
         if not (cap or hold) or not len(pts):
             return  # (both off: no work per camera frame)
         past_m = self._lidar_free_past(pts)
-        if hold:  # no lidar: nothing else remembers them
-            self._cam_blind_by_stamp[stamp_ns] = np.ones(len(pts), bool) if past_m is None \
+        if hold:
+            self._cam_blind_by_stamp[stamp_ns] = np.zeros(len(pts), bool) if past_m is None \
                 else past_m >= cfg.camera_obstacle_hold_lidar_past_m
         if cap and past_m is not None and \
                 int((past_m >= LIDAR_BLIND_PAST_M).sum()) >= cfg.lidar_blind_points:
@@ -615,17 +617,33 @@ class FastPlanner:
         scans = lidar_scans if lidar_scans and not self.cfg.camera_frees else self._scans
         return self._visible(traj, scans).all(axis=1)
 
-    @staticmethod
-    def _visible(traj: np.ndarray, scans: Sequence) -> np.ndarray:
+    def _visible(self, traj: np.ndarray, scans: Sequence) -> np.ndarray:
+        """Per trajectory point: inside one of the scans' views. The camera's view ends
+        where its parallax stops bounding a ray, which may be a trunk it could not range
+        (dead ahead, at the focus of expansion, its few corners bound the ray and give
+        no depth): the vehicle's body stops short of it. The lidar's ends at a return,
+        which the field keeps the body clear of, or where a beam met the ground.
+
+        Within its field of view the newest camera frame alone decides: a bound is a
+        two-sigma one, and the union of a second's thirty frames would let the one frame
+        whose noise carried a bound past a trunk free it for the whole second. Older
+        frames count only for what the newest does not look at (a turn's far side)."""
         visible = np.zeros(traj.shape[:2], bool)
-        for _, _, origin, yaw0, limit, _ in reversed(scans):  # the newest first
-            todo = ~visible
+        decided = np.zeros(traj.shape[:2], bool)  # by the newest camera frame
+        newest_camera = True
+        for _, _, origin, yaw0, limit, source in reversed(scans):  # the newest first
+            todo = ~(visible | decided)
             if not todo.any():
                 break
             rel = traj[todo] - origin
             rng = np.hypot(rel[:, 0], rel[:, 1])
-            b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - yaw0, limit.size)
-            visible[todo] = rng <= limit[b]
+            bearing = np.arctan2(rel[:, 1], rel[:, 0]) - yaw0
+            if source == "camera":
+                rng = rng + self.radius
+            visible[todo] = rng <= limit[polar_bin(bearing, limit.size)]
+            if source == "camera" and newest_camera:
+                newest_camera = False
+                decided[todo] = np.abs(wrap_angle(bearing)) <= self.hfov / 2
         return visible
 
     def _free_along(self, field: DistanceField, pos: np.ndarray, courses: np.ndarray

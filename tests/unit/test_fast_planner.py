@@ -454,22 +454,58 @@ def test_the_hold_keeps_only_what_the_camera_ranged_near(ranged_m):
     assert kept == (ranged_m < 3.0)
 
 
-@pytest.mark.parametrize("lidar_sees_it", [False, True])
-def test_the_hold_can_keep_only_what_the_lidar_is_blind_to(lidar_sees_it):
-    # GIVEN a branch the camera ranged 1.5 m off that the lidar saw too (a trunk) or saw
-    # past (a pane), a hold for what the lidar is blind to, and a vehicle that then hovers
-    # 8 s looking away, its lidar seeing nothing there any more (the trunk's returns are
-    # left out so that only the camera's memory is judged)
+@pytest.mark.parametrize("lidar_view", ["sees it", "blind to it", "none"])
+def test_the_hold_can_keep_only_what_the_lidar_is_blind_to(lidar_view):
+    # GIVEN a branch the camera ranged 1.5 m off that the lidar saw too (a trunk), saw past
+    # (a pane), or that no lidar measured (the camera alone), a hold for what the lidar is
+    # blind to, and a vehicle that then hovers 8 s looking away, its lidar (if any) seeing
+    # nothing there any more (the trunk's returns are left out so that only the camera's
+    # memory is judged)
     p = fused_planner("planner.camera_obstacle_memory_s=4", "planner.camera_obstacle_hold_s=20",
                       "planner.camera_obstacle_hold_lidar_blind=true")
     branch = [(1.5, 0.0, 0.1)]
-    p.step(T0, state(), camera_profile(branch), lidar(branch if lidar_sees_it else []))
+    p.step(T0, state(), camera_profile(branch),
+           None if lidar_view == "none" else lidar(branch if lidar_view == "sees it" else []))
     for k in range(1, 81):
         stamp = T0 + k * 100_000_000
-        p.step(stamp, state(stamp, yaw=math.pi), None, lidar([], stamp=stamp, yaw=math.pi))
+        away = state(stamp, yaw=math.pi)
+        if lidar_view == "none":
+            p.step(stamp, away, camera_profile([], stamp=stamp), None)
+        else:
+            p.step(stamp, away, None, lidar([], stamp=stamp, yaw=math.pi))
     kept = float(p.fast._field.at(np.array([[1.4, 0.0]]))[0]) < 0.2
-    # THEN only the one the lidar was blind to is held
-    assert kept == (not lidar_sees_it)
+    # THEN only the one the lidar was blind to is held: with no lidar there is nothing to
+    # be blind, and the camera alone forgets on its memory's clock
+    assert kept == (lidar_view == "blind to it")
+
+
+def test_the_cameras_view_keeps_the_body_short_of_where_it_ends_and_the_lidars_does_not():
+    # GIVEN one scan of each sensor from the origin, both free to 5 m all round, and two
+    # points ahead on the way, 4.5 m and 4.8 m off (the vehicle's radius is 0.3 m)
+    fast = fused_planner().fast
+    seen = np.full(BINS, 5.0, np.float32)
+    way = np.array([[[4.5, 0.0], [4.8, 0.0]]])
+    camera = (T0, np.zeros((0, 2)), np.zeros(2), 0.0, seen, "camera")
+    lidar_scan = (T0, np.zeros((0, 2)), np.zeros(2), 0.0, seen, "lidar")
+    # THEN by the camera's view the body must stop short of its end (what ends it may be
+    # a trunk it bounded but could not range); the lidar's end is a return, which the
+    # field keeps the body clear of
+    assert fast._visible(way, [camera]).tolist() == [[True, False]]
+    assert fast._visible(way, [lidar_scan]).tolist() == [[True, True]]
+
+
+def test_the_newest_camera_frame_alone_decides_where_it_looks():
+    # GIVEN the camera alone, a vehicle at 4.5 m/s, and a frame whose view is free to 30 m
+    p = fused_planner("planner.w_camera=1", "planner.w_lidar=0")
+    first = p.step(T0, state(vel=(4.5, 0.0)), camera_profile([], seen_m=30.0), None)
+    # WHEN the next frame, 33 ms on, bounds the way ahead at 2 m (a trunk's corners)
+    stamp = T0 + 33_333_333
+    second = p.step(stamp, state(stamp, pos=(0.15, 0.0), vel=(4.5, 0.0)),
+                    camera_profile([], stamp=stamp, seen_m=2.0), None)
+    # THEN it flew on the first and brakes on the second: the older frame's longer view
+    # (still remembered) does not free what the newest sees short
+    assert first.command.speed_m_s > 4.0
+    assert second.command.speed_m_s == 0.0 and "braking" in second.decision.reason
 
 
 @pytest.mark.parametrize("past_m", [1.0, 2.5])
