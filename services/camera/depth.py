@@ -313,11 +313,8 @@ def polar_profile(fd: FeatureDepth, s: DepthSettings, bins: int, hfov_rad: float
 
     Obstacles: the metric features in the band, horizontally, one sigma nearer than
     measured. The view: per bin the longest horizontal lower bound of a ray near the
-    horizon, never past the nearest obstacle. A bin without such a ray (corners lie a few
-    degrees apart) takes the *shortest* view of the bins with one within ``spread_bins``
-    either side: the longest would carry the background's view beside a thin trunk, whose
-    few corners bound it short, across the trunk's empty bins. Bins outside the field of
-    view saw nothing (0)."""
+    horizon, spread over ``spread_bins`` either side (corners lie a few degrees apart) but
+    never past the nearest obstacle; bins outside the field of view saw nothing (0)."""
     near = np.full(bins, np.inf, np.float32)
     seen = np.zeros(bins, np.float32)
     if len(fd.metric) == 0:
@@ -333,14 +330,11 @@ def polar_profile(fd: FeatureDepth, s: DepthSettings, bins: int, hfov_rad: float
     if band.any():
         np.maximum.at(seen, b[band], (fd.lower_bound_m[band] * cos_e[band]).astype(np.float32))
     if spread_bins:
-        ray = np.zeros(bins, bool)
-        ray[b[band]] = True
-        own = np.where(ray, seen, np.float32(np.inf))
-        fill = own.copy()
+        spread = seen.copy()
         for k in range(1, spread_bins + 1):
-            np.minimum(fill, np.roll(own, k), out=fill)
-            np.minimum(fill, np.roll(own, -k), out=fill)
-        seen = np.where(ray, seen, np.where(np.isfinite(fill), fill, np.float32(0.0)))
+            np.maximum(spread, np.roll(seen, k), out=spread)
+            np.maximum(spread, np.roll(seen, -k), out=spread)
+        seen = spread
     view = np.abs(polar_bearings_rad(bins)) <= hfov_rad / 2
     seen = np.where(view, np.minimum(seen, near), 0.0).astype(np.float32)
     return near, seen

@@ -617,33 +617,17 @@ class FastPlanner:
         scans = lidar_scans if lidar_scans and not self.cfg.camera_frees else self._scans
         return self._visible(traj, scans).all(axis=1)
 
-    def _visible(self, traj: np.ndarray, scans: Sequence) -> np.ndarray:
-        """Per trajectory point: inside one of the scans' views. The camera's view ends
-        where its parallax stops bounding a ray, which may be a trunk it could not range
-        (dead ahead, at the focus of expansion, its few corners bound the ray and give
-        no depth): the vehicle's body stops short of it. The lidar's ends at a return,
-        which the field keeps the body clear of, or where a beam met the ground.
-
-        Within its field of view the newest camera frame alone decides: a bound is a
-        two-sigma one, and the union of a second's thirty frames would let the one frame
-        whose noise carried a bound past a trunk free it for the whole second. Older
-        frames count only for what the newest does not look at (a turn's far side)."""
+    @staticmethod
+    def _visible(traj: np.ndarray, scans: Sequence) -> np.ndarray:
         visible = np.zeros(traj.shape[:2], bool)
-        decided = np.zeros(traj.shape[:2], bool)  # by the newest camera frame
-        newest_camera = True
-        for _, _, origin, yaw0, limit, source in reversed(scans):  # the newest first
-            todo = ~(visible | decided)
+        for _, _, origin, yaw0, limit, _ in reversed(scans):  # the newest first
+            todo = ~visible
             if not todo.any():
                 break
             rel = traj[todo] - origin
             rng = np.hypot(rel[:, 0], rel[:, 1])
-            bearing = np.arctan2(rel[:, 1], rel[:, 0]) - yaw0
-            if source == "camera":
-                rng = rng + self.radius
-            visible[todo] = rng <= limit[polar_bin(bearing, limit.size)]
-            if source == "camera" and newest_camera:
-                newest_camera = False
-                decided[todo] = np.abs(wrap_angle(bearing)) <= self.hfov / 2
+            b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - yaw0, limit.size)
+            visible[todo] = rng <= limit[b]
         return visible
 
     def _free_along(self, field: DistanceField, pos: np.ndarray, courses: np.ndarray

@@ -12,7 +12,6 @@ from foam_common.frames import Pose
 from services.camera.core import CameraCore
 from services.camera.depth import (
     DepthSettings,
-    FeatureDepth,
     camera_matrix_enu,
     feature_depths,
     polar_profile,
@@ -179,29 +178,3 @@ def test_the_rotation_fits_of_several_old_frames_at_once_equal_each_fitted_alone
         np.testing.assert_allclose(together[sel], alone, atol=1e-12)
         assert np.abs(together[sel][0] - error[g]).max() < 0.003
     assert not together[group == 3].any()
-
-
-def bounds(bearings_deg: list[float], lower_m: list[float]):
-    """Features on the horizon that bound their rays but gave no depth (near the focus
-    of expansion)."""
-    n = len(bearings_deg)
-    nan3 = np.full((n, 3), np.nan)
-    return FeatureDepth(metric=np.zeros(n, bool), consistent=np.ones(n, bool),
-                        obstacle=np.zeros(n, bool), bearing_rad=np.radians(bearings_deg),
-                        elevation_rad=np.zeros(n), range_m=np.full(n, np.inf),
-                        lower_bound_m=np.array(lower_m, float), height_m=np.full(n, np.nan),
-                        rel_error=np.full(n, np.inf), point_enu_m=nan3,
-                        pixel_px=np.zeros((n, 2)), parallax_rad=np.zeros(n))
-
-
-def test_a_bin_without_a_ray_takes_its_neighbours_shortest_view_not_their_longest():
-    # GIVEN a thin trunk ahead whose one corner bounds its ray at 3 m (bin 190, 10.5 deg)
-    # and the far background beside it bounded at 20 m (bin 193), the bins between empty
-    _, seen = polar_profile(bounds([10.5, 13.5], [3.0, 20.0]), S, 360, HFOV)
-    # THEN the bins that saw a ray keep their own view, the trunk's empty bins take the
-    # trunk's 3 m (the background's 20 m carried across them flew into trunks), and a bin
-    # with no ray within two bins knows nothing
-    assert seen[190] == pytest.approx(3.0) and seen[193] == pytest.approx(20.0)
-    assert seen[188] == seen[191] == seen[192] == pytest.approx(3.0)
-    assert seen[194] == seen[195] == pytest.approx(20.0)
-    assert seen[196] == 0.0 and seen[187] == 0.0

@@ -479,35 +479,6 @@ def test_the_hold_can_keep_only_what_the_lidar_is_blind_to(lidar_view):
     assert kept == (lidar_view == "blind to it")
 
 
-def test_the_cameras_view_keeps_the_body_short_of_where_it_ends_and_the_lidars_does_not():
-    # GIVEN one scan of each sensor from the origin, both free to 5 m all round, and two
-    # points ahead on the way, 4.5 m and 4.8 m off (the vehicle's radius is 0.3 m)
-    fast = fused_planner().fast
-    seen = np.full(BINS, 5.0, np.float32)
-    way = np.array([[[4.5, 0.0], [4.8, 0.0]]])
-    camera = (T0, np.zeros((0, 2)), np.zeros(2), 0.0, seen, "camera")
-    lidar_scan = (T0, np.zeros((0, 2)), np.zeros(2), 0.0, seen, "lidar")
-    # THEN by the camera's view the body must stop short of its end (what ends it may be
-    # a trunk it bounded but could not range); the lidar's end is a return, which the
-    # field keeps the body clear of
-    assert fast._visible(way, [camera]).tolist() == [[True, False]]
-    assert fast._visible(way, [lidar_scan]).tolist() == [[True, True]]
-
-
-def test_the_newest_camera_frame_alone_decides_where_it_looks():
-    # GIVEN the camera alone, a vehicle at 4.5 m/s, and a frame whose view is free to 30 m
-    p = fused_planner("planner.w_camera=1", "planner.w_lidar=0")
-    first = p.step(T0, state(vel=(4.5, 0.0)), camera_profile([], seen_m=30.0), None)
-    # WHEN the next frame, 33 ms on, bounds the way ahead at 2 m (a trunk's corners)
-    stamp = T0 + 33_333_333
-    second = p.step(stamp, state(stamp, pos=(0.15, 0.0), vel=(4.5, 0.0)),
-                    camera_profile([], stamp=stamp, seen_m=2.0), None)
-    # THEN it flew on the first and brakes on the second: the older frame's longer view
-    # (still remembered) does not free what the newest sees short
-    assert first.command.speed_m_s > 4.0
-    assert second.command.speed_m_s == 0.0 and "braking" in second.decision.reason
-
-
 @pytest.mark.parametrize("past_m", [1.0, 2.5])
 def test_a_camera_point_short_of_what_the_lidar_sees_is_held_only_past_the_margin(past_m):
     # GIVEN a trunk the lidar sees 3.5 m off and the camera ranged 1.5 m short of its bark
