@@ -267,7 +267,8 @@ class PlannerConfig:
     camera_obstacle_hold_lidar_blind: bool = opt(
         True, "foam planner: camera_obstacle_hold_s only for obstacles the lidar was blind "
         "to when the camera ranged them (it saw free space well past them: glass, a limb "
-        "above its plane); a trunk the lidar sees it keeps seeing all round")
+        "above its plane); a trunk the lidar sees it keeps seeing all round; none while no "
+        "lidar measures (session 14: holding all then cost camera-only flights timeouts)")
     camera_obstacle_hold_lidar_past_m: float = opt(
         2.5, "foam planner: with camera_obstacle_hold_lidar_blind, the lidar is blind to a "
         "camera obstacle when it saw free at least this far past it (a camera point short "
