@@ -17,9 +17,8 @@ import math
 
 import numpy as np
 
-from foam_common.config import load_config
 from sim.episode import Episode
-from sim.evaluation import sensors_used
+from sim.evaluation import Task, sensors_used
 from sim.inproc import Pipeline
 from sim.worlds import _box_distance, build_world
 
@@ -35,11 +34,11 @@ def main() -> None:
                    help="a config override, as for foam evaluate")
     args = p.parse_args()
     first, last = map(int, args.seeds.split("-"))
-    overrides = ["sim.speed_m_s=4.5", f"sim.camera_resolution={args.camera}",
-                 "planner.mode=foam", "camera.mode=foam", "lidar.mode=foam", *args.set]
-    cfg = load_config(overrides=overrides, env={})
+    overrides = (f"sim.camera_resolution={args.camera}", *args.set)
     rows = []  # (past_m: lidar free past the point, on_blind_kind)
     for seed in range(first, last + 1):
+        # the episode `foam evaluate --planners foam --speeds 4.5` flies
+        cfg = Task(args.world, 4.5, "foam", seed, overrides).config()
         world = build_world(args.world, seed)
         cam, lid = sensors_used(cfg)
         pipe = Pipeline(cfg)
@@ -61,8 +60,11 @@ def main() -> None:
             return past
 
         planner._lidar_free_past = recording
-        result = pipe.run(Episode(world, cfg.sim, camera=cam, lidar=lid,
-                                  hfov_deg=cfg.sectors.hfov_deg))
+        episode = Episode(world, cfg.sim, camera=cam, lidar=lid, hfov_deg=cfg.sectors.hfov_deg)
+        try:
+            result = pipe.run(episode)
+        finally:
+            episode.close()
         print(f"seed {seed}: {result.outcome} {result.time_s:.1f} s")
     past = np.array([r[0] for r in rows])
     blind_kind = np.array([r[1] for r in rows], bool)

@@ -20,10 +20,9 @@ import math
 
 import numpy as np
 
-from foam_common.config import load_config, planner_preset
 from foam_common.sectors import polar_bin, wrap_angle
 from sim.episode import Episode
-from sim.evaluation import sensors_used
+from sim.evaluation import Task, sensors_used
 from sim.inproc import Pipeline
 from sim.worlds import build_world
 
@@ -42,9 +41,9 @@ def main() -> None:
                    help="a config override, as for foam evaluate")
     p.add_argument("--quiet", action="store_true", help="the summary only")
     args = p.parse_args()
-    cfg = load_config(overrides=[*planner_preset(args.planner), f"sim.world={args.world}",
-                                 f"sim.world_seed={args.seed}", f"sim.speed_m_s={args.speed}",
-                                 f"sim.camera_resolution={args.camera}", *args.set], env={})
+    # the episode `foam evaluate` flies for the same arguments
+    cfg = Task(args.world, args.speed, args.planner, args.seed,
+               (f"sim.camera_resolution={args.camera}", *args.set)).config()
     world = build_world(args.world, args.seed)
     cam, lid = sensors_used(cfg)
     episode = Episode(world, cfg.sim, camera=cam, lidar=lid, hfov_deg=cfg.sectors.hfov_deg)
