@@ -128,6 +128,9 @@ class CameraConfig:
                                 "middle frame", lo=0.1, hi=20.0)
     obstacle_band_m: float = opt(0.6, "a feature within this of the camera's height is an "
                                  "obstacle", lo=0.05, hi=10.0)
+    ground_margin_m: float = opt(0.3, "... and at least this above the ground the state's "
+                                 "frame stands on (z = 0): the ground is not an obstacle "
+                                 "however wide the band", lo=-100.0, hi=100.0)
     seen_above_deg: float = opt(15.0, "rays up to this far above the horizon say how far the "
                                 "view is free", lo=0.0, hi=90.0)
     source: str = opt("zenoh", "zenoh | /dev/videoN | device index | gst:PIPELINE ! appsink | "

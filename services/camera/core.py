@@ -305,6 +305,7 @@ class CameraCore:
             focal_px=focal_px(w, hfov), cx_px=(w - 1) / 2, cy_px=(h - 1) / 2,
             noise_px=cfg.feature_noise_px, max_rel_error=cfg.depth_max_rel_error,
             consistency_px=cfg.consistency_px, obstacle_band_m=cfg.obstacle_band_m,
+            ground_margin_m=cfg.ground_margin_m,
             seen_below_rad=math.radians(cfg.band_below_deg),
             seen_above_rad=math.radians(cfg.seen_above_deg))
 

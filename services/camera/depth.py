@@ -19,8 +19,10 @@ relative. That decides what each feature says:
 - *metric*: the relative error is below ``depth_max_rel_error`` and the point
   reprojects into a middle frame within ``consistency_px`` (a feature that slid along
   an occluding edge, or an LK mismatch, does not): a 3-D point. Within
-  ``obstacle_band_m`` of the camera's height it is an obstacle, placed one sigma nearer
-  than measured.
+  ``obstacle_band_m`` of the camera's height, and at least ``ground_margin_m`` above the
+  flat ground the state's frame stands on (its z = 0, as the lidar's ground filter
+  assumes: a band wider than the altitude would make the ground ahead a wall), it is an
+  obstacle, placed one sigma nearer than measured.
 - *far*: too little parallax for a depth, but not none: the feature is at least
   ``|b x d_1| / (alpha + 2 sqrt(2) sigma)`` away (two sigmas), so the ray to it is free at
   least that far. Near the focus of expansion that bound is short: what lies dead ahead
@@ -62,6 +64,7 @@ class DepthSettings:
     max_rel_error: float
     consistency_px: float
     obstacle_band_m: float
+    ground_margin_m: float
     seen_below_rad: float
     seen_above_rad: float
 
@@ -301,8 +304,9 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
     lower = np.where(metric, np.minimum(lower, l1), lower)
     bearing = wrap_angle(np.arctan2(d1[:, 1], d1[:, 0]) - now.yaw_rad)
     elevation = np.arcsin(np.clip(d1[:, 2], -1.0, 1.0))
-    obstacle = metric & (np.abs(np.nan_to_num(height, nan=np.inf)) <= s.obstacle_band_m)
     point = np.where(metric[:, None], c1 + np.where(metric, l1, 0.0)[:, None] * d1, np.nan)
+    obstacle = metric & (np.abs(np.nan_to_num(height, nan=np.inf)) <= s.obstacle_band_m) & \
+        (np.nan_to_num(point[:, 2], nan=-np.inf) >= s.ground_margin_m)
     return FeatureDepth(metric, consistent, obstacle, bearing, elevation, rng, lower, height,
                         rel, point, now_px, signed)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -21,6 +22,7 @@ W, H, HFOV = 640, 480, math.radians(90)
 F = (W / 2) / math.tan(HFOV / 2)
 S = DepthSettings(focal_px=F, cx_px=(W - 1) / 2, cy_px=(H - 1) / 2, noise_px=0.5,
                   max_rel_error=0.15, consistency_px=1.5, obstacle_band_m=0.6,
+                  ground_margin_m=0.3,
                   seen_below_rad=math.radians(12), seen_above_rad=math.radians(15))
 
 
@@ -30,11 +32,11 @@ def project(points: np.ndarray, pose: Pose) -> np.ndarray:
                     axis=1)
 
 
-def flight(points: np.ndarray, x_now: float, baseline_m: float, pitch_error_rad: float = 0.0
-           ) -> tuple:
-    now = Pose(0, np.array([x_now, 0.0, 2.0]), 0.0, 0.0, 0.0)
-    mid = Pose(0, np.array([x_now - baseline_m / 2, 0.0, 2.0]), 0.0, 0.0, 0.0)
-    old = Pose(0, np.array([x_now - baseline_m, 0.0, 2.0]), 0.0, 0.0, 0.0)
+def flight(points: np.ndarray, x_now: float, baseline_m: float, pitch_error_rad: float = 0.0,
+           altitude_m: float = 2.0) -> tuple:
+    now = Pose(0, np.array([x_now, 0.0, altitude_m]), 0.0, 0.0, 0.0)
+    mid = Pose(0, np.array([x_now - baseline_m / 2, 0.0, altitude_m]), 0.0, 0.0, 0.0)
+    old = Pose(0, np.array([x_now - baseline_m, 0.0, altitude_m]), 0.0, 0.0, 0.0)
     px = [project(points, p) for p in (now, old, mid)]
     # what the vehicle believes the old frame's attitude was (a late, extrapolated state)
     old_believed = Pose(0, old.position_enu_m, 0.0, pitch_error_rad, 0.0)
@@ -68,6 +70,28 @@ def test_features_off_the_focus_of_expansion_get_their_range():
     assert (fd.lower_bound_m[fd.consistent] <= true[fd.consistent] + 1e-9).all()
     # obstacles: metric and within 0.6 m of the camera's height (2 m)
     np.testing.assert_array_equal(fd.obstacle, fd.metric & (np.abs(pts[:, 2] - 2.0) <= 0.6))
+
+
+def test_the_ground_is_no_obstacle_however_wide_the_band():
+    # flying 1 m up with a 1.5 m band: the ground ahead lies inside the band; it is ranged
+    # but must not become a wall, while a trunk's bark at 0.4 m and 1.8 m is an obstacle
+    rng = np.random.default_rng(1)
+    n = 60
+    bearing = rng.uniform(-0.6, 0.6, n)
+    rng_m = rng.uniform(5.0, 12.0, n)
+    ground = np.stack([10 + rng_m * np.cos(bearing), rng_m * np.sin(bearing), np.zeros(n)], 1)
+    bark = np.array([[16.0, 3.0, 0.4], [16.0, 3.0, 1.8], [18.0, -4.0, 0.8]])
+    pts = np.concatenate([ground, bark])
+    px, now, r_old, c_old, r_mid, c_mid = flight(pts, 10.0, 1.2, altitude_m=1.0)
+    wide = dataclasses.replace(S, obstacle_band_m=1.5)
+    fd = feature_depths(px[0], px[1], px[2], now, r_old, c_old, r_mid, c_mid, wide)
+    assert fd.metric[:n].sum() > n // 2  # the ground is ranged ...
+    assert not fd.obstacle[:n].any()  # ... and is no obstacle
+    assert fd.obstacle[n:].all()
+    # without the margin the same ranges make the ground an obstacle
+    bare = dataclasses.replace(wide, ground_margin_m=-np.inf)
+    fd = feature_depths(px[0], px[1], px[2], now, r_old, c_old, r_mid, c_mid, bare)
+    assert fd.obstacle[:n].sum() > n // 2
 
 
 def test_a_feature_at_the_focus_of_expansion_is_only_a_lower_bound():
