@@ -424,7 +424,12 @@ PLANNER_PRESETS: dict[str, tuple[str, ...]] = {
     "paper-lidar-only": (*PAPER, "planner.w_camera=0", "planner.w_lidar=1"),
     "foam": FOAM,
     "lidar-only": (*FOAM, "planner.w_camera=0", "planner.w_lidar=1"),
-    "camera-only": (*FOAM, "planner.w_camera=1", "planner.w_lidar=0"),
+    # a vehicle without a lidar: the camera alone must range what stands on the ground, and
+    # a trunk's bark 0.6-1.5 m above and below the camera's height ranges it far more often
+    # (49 against 45 of 50 tuning seeds); with a lidar the wider band only slows the flight
+    # (docs/results.md, "Session 15")
+    "camera-only": (*FOAM, "planner.w_camera=1", "planner.w_lidar=0",
+                    "camera.obstacle_band_m=1.5"),
     "foam-camera-confirms": (*FOAM, "planner.camera_confirms=true"),
     "foam-camera-frees": (*FOAM, "planner.camera_frees=true"),
     "straight": ("planner.mode=straight",),

@@ -87,6 +87,14 @@ def test_planner_presets_are_valid_and_unknown_names_are_refused():
         planner_preset("best")
 
 
+def test_the_camera_alone_counts_a_taller_slice_of_the_world_as_obstacles():
+    alone = load_config(overrides=list(planner_preset("camera-only")), env={})
+    fused = load_config(overrides=list(planner_preset("foam")), env={})
+    assert alone.camera.obstacle_band_m == 1.5 and fused.camera.obstacle_band_m == 0.6
+    # ... and the ground stays no obstacle below it at the default 2 m altitude
+    assert alone.planner.altitude_m - alone.camera.obstacle_band_m > alone.camera.ground_margin_m
+
+
 @pytest.mark.parametrize("override, message", [
     ("lidar.source=usb0", "lidar.source = 'usb0': must be 'zenoh' or 'serial:/dev/PORT'"),
     ("lidar.source=serial:", "lidar.source = 'serial:'"),
