@@ -127,7 +127,8 @@ class CameraConfig:
     consistency_px: float = opt(1.5, "a triangulated feature must reproject this close in the "
                                 "middle frame", lo=0.1, hi=20.0)
     obstacle_band_m: float = opt(0.6, "a feature within this of the camera's height is an "
-                                 "obstacle", lo=0.05, hi=10.0)
+                                 "obstacle (the camera-only preset: 1.5, the trunks are the "
+                                 "camera's to range)", lo=0.05, hi=10.0)
     ground_margin_m: float = opt(0.3, "... and at least this above the ground the state's "
                                  "frame stands on (z = 0): the ground is not an obstacle "
                                  "however wide the band", lo=-100.0, hi=100.0)
