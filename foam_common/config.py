@@ -278,12 +278,6 @@ class PlannerConfig:
         "camera obstacle when it saw free at least this far past it (a camera point short "
         "of a trunk's bark by less passes as the trunk; 1 -> 2.5 m: forest-dense tuning "
         "seeds 22.6 -> 20.0 s a flight, docs/results.md, Session 13)", lo=0.0, hi=20.0)
-    camera_obstacle_lidar_vouched_m: float = opt(
-        0.0, "foam planner: with a lidar measuring, a camera obstacle its newest scan saw no "
-        "further than this past (a return at or just behind it: the lidar ranges that thing, "
-        "and better) is dropped; what the lidar is blind to stays (0 = off; forest-dense "
-        "tuning seeds: the camera's obstacles double the flight's time, docs/results.md, "
-        "Session 15)", lo=0.0, hi=20.0)
     lidar_only_speed_m_s: float = opt(3.0, "speed cap with the camera lost", lo=0.0, hi=30.0)
     camera_only_speed_m_s: float = opt(1.5, "speed cap with the lidar lost", lo=0.0, hi=30.0)
 

@@ -324,7 +324,6 @@ class FastPlanner:
             self._last_stamp[p.source] = p.stamp_ns
             pts = self._remember(p)
             if p.source == "camera":
-                pts = self._drop_lidar_vouched(pts)
                 self._note_lidar_blind(p.stamp_ns, pts)
         newest = max(s[0] for s in self._scans)
         while newest - self._scans[0][0] > SCAN_MEMORY_S * 1e9:
@@ -395,26 +394,6 @@ class FastPlanner:
         spread = np.arange(-LIDAR_BLIND_SPREAD_BINS, LIDAR_BLIND_SPREAD_BINS + 1)
         lidar_free = seen[(b[:, None] + spread[None]) % len(seen)].min(axis=1)
         return np.where(rng <= LIDAR_BLIND_RANGE_M, lidar_free - rng, -np.inf)
-
-    def _drop_lidar_vouched(self, pts: np.ndarray) -> np.ndarray:
-        """With ``camera_obstacle_lidar_vouched_m``, the newest camera profile's obstacles
-        (``pts``, already remembered) the newest lidar scan saw no further than that past —
-        a return at or just behind the point, so the lidar ranges that thing, and better —
-        are dropped from the remembered profile; returns the ones kept. What the lidar was
-        blind to, what lies beyond its test's range and everything while no lidar measures
-        stay."""
-        margin_m = self.cfg.camera_obstacle_lidar_vouched_m
-        if margin_m <= 0 or not len(pts):
-            return pts
-        past_m = self._lidar_free_past(pts)
-        if past_m is None:
-            return pts
-        keep = ~(np.isfinite(past_m) & (past_m < margin_m))
-        if keep.all():
-            return pts
-        i = max(k for k, s in enumerate(self._scans) if s[5] == "camera" and s[1] is pts)
-        self._scans[i] = (self._scans[i][0], pts[keep], *self._scans[i][2:])
-        return pts[keep]
 
     def _note_lidar_blind(self, stamp_ns: int, pts: np.ndarray) -> None:
         """Enough camera obstacles in one frame that the lidar is blind to (free

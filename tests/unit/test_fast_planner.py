@@ -497,25 +497,6 @@ def test_a_camera_point_short_of_what_the_lidar_sees_is_held_only_past_the_margi
     assert kept == (past_m < 1.5)
 
 
-@pytest.mark.parametrize("vouched_m", [0.0, 1.0])
-def test_a_camera_obstacle_the_lidar_ranges_too_can_be_left_to_the_lidar(vouched_m):
-    # GIVEN a trunk the lidar sees 4 m ahead, which the camera ranged 0.5 m short (3.5 m),
-    # and a pane 3 m off to the left the lidar sees through
-    p = fused_planner(f"planner.camera_obstacle_lidar_vouched_m={vouched_m}")
-    p.step(T0, state(), None, lidar([(4.0, 0.0, 0.1)]))
-    stamp = T0 + 33_000_000
-    p.step(stamp, state(stamp), camera_profile([(3.5, 0.0, 0.1), (0.0, 3.0, 0.1)],
-                                               stamp=stamp), None)
-    field = p.fast._field
-    short_of_trunk = float(field.at(np.array([[3.5, 0.0]]))[0]) < 0.2
-    pane = float(field.at(np.array([[0.0, 3.0]]))[0]) < 0.2
-    trunk = float(field.at(np.array([[4.0, 0.0]]))[0]) < 0.2
-    # THEN the pane and the lidar's trunk stay; the camera's point short of the trunk only
-    # without the option
-    assert pane and trunk
-    assert short_of_trunk == (vouched_m == 0.0)
-
-
 @pytest.mark.parametrize("lidar_sees_it", [False, True])
 def test_what_the_camera_ranges_where_the_lidar_saw_free_caps_the_speed_for_a_while(
         lidar_sees_it):
