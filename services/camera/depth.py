@@ -306,7 +306,7 @@ def feature_depths(now_px: np.ndarray, old_px: np.ndarray, mid_px: np.ndarray,
     elevation = np.arcsin(np.clip(d1[:, 2], -1.0, 1.0))
     point = np.where(metric[:, None], c1 + np.where(metric, l1, 0.0)[:, None] * d1, np.nan)
     obstacle = metric & (np.abs(np.nan_to_num(height, nan=np.inf)) <= s.obstacle_band_m) & \
-        (np.nan_to_num(point[:, 2], nan=-np.inf) >= s.ground_margin_m)
+        (point[:, 2] >= s.ground_margin_m)  # (NaN, not metric: False)
     return FeatureDepth(metric, consistent, obstacle, bearing, elevation, rng, lower, height,
                         rel, point, now_px, signed)
 
