@@ -38,6 +38,8 @@ BASELINES = ("px4-cp", "px4-cp-forest", "ardupilot-bendyruler", "ardupilot-bendy
 FACTORS = ("lidar_rotation", "lidar_returns", "camera_blur", "camera_rolling_shutter",
            "camera_auto_exposure", "camera_delivery", "state_estimate", "wind")
 CAMERA_FACTORS = {f for f in FACTORS if f.startswith("camera")}
+FACTOR_SPEEDS = (4.5, 10.0)
+FACTOR_SEEDS = "0-4"
 
 
 @dataclass(frozen=True)
@@ -66,28 +68,30 @@ def published() -> list[Table]:
     forests = ("forest", "forest-dense")
     tables = [
         Table("forests", forests, (4.5, 7.0, 10.0),
-              ("foam", "lidar-only", "camera-only", "paper", "straight", "oracle"), "0-19",
+              ("foam", "lidar-only", "paper", "straight", "oracle"), "0-9",
               about="the planners in the forests, ideal world"),
-        Table("forests-vehicle", forests, (4.5, 7.0, 10.0), ("foam", "lidar-only"), "0-19",
+        Table("camera-only", forests, (4.5,), ("camera-only",), "0-9",
+              about="no lidar, ideal world"),
+        Table("forests-vehicle", forests, (4.5, 7.0, 10.0), ("foam", "lidar-only"), "0-9",
               "vehicle", about="the same forests in the realism profile"),
         Table("movers-vehicle", ("forest-movers",), (4.5,), ("foam", "lidar-only"), "0-19",
               "vehicle", about="walkers and a drone crossing, realism profile"),
-        Table("camera-only-vehicle", ("forest",), (4.5,), ("camera-only",), "0-19", "vehicle",
+        Table("camera-only-vehicle", forests, (4.5,), ("camera-only",), "0-9", "vehicle",
               about="no lidar, realism profile"),
         Table("worlds", ("pole", "bugtrap", "town", "glass", "forest-limbs"), (4.5,),
-              ("foam", "lidar-only", "paper", "straight", "oracle"), "0-19",
+              ("foam", "lidar-only", "paper", "straight", "oracle"), "0-9",
               about="the other worlds, ideal world"),
         Table("baselines", ("pole", "forest", "forest-dense", "bugtrap", "town"), (4.5,),
-              (*BASELINES, "straight"), "0-19", about="the autopilots' avoidance and VFH+"),
+              (*BASELINES, "straight"), "0-9", about="the autopilots' avoidance and VFH+"),
         Table("baselines-fast", ("pole", "forest", "forest-dense", "bugtrap", "town"),
-              (7.0, 10.0), (*BASELINES, "straight"), "0-9",
+              (7.0, 10.0), (*BASELINES, "straight"), "0-4",
               about="the same at 7 and 10 m/s"),
         Table("oracle-other-worlds", ("pole", "bugtrap", "town"), (7.0, 10.0), ("oracle",),
-              "0-9", about="the limit for the baselines at speed"),
+              "0-4", about="the limit for the baselines at speed"),
     ]
     for f in FACTORS:  # each realism factor alone, against the ideal and the whole profile
         planners = ("foam",) if f in CAMERA_FACTORS else ("foam", "lidar-only")
-        tables.append(Table(f"factor-{f}", ("forest",), (4.5, 7.0, 10.0), planners, "0-9",
+        tables.append(Table(f"factor-{f}", ("forest",), FACTOR_SPEEDS, planners, FACTOR_SEEDS,
                             sets=(f"realism.{f}=true",), about=f"realism factor {f} alone"))
     return tables
 
@@ -231,11 +235,12 @@ def factor_table(flown: Sequence[Flown]) -> str:
     sources = [("none (ideal)", base.get("forests"), "ideal")]
     sources += [(f, base.get(f"factor-{f}"), "ideal") for f in FACTORS]
     sources += [("all (vehicle)", base.get("forests-vehicle"), "vehicle")]
-    speeds = (4.5, 7.0, 10.0)
+    speeds = FACTOR_SPEEDS
+    first, last = (int(x) for x in FACTOR_SEEDS.split("-"))
+    seeds = set(range(first, last + 1))
     for label, f, _ in sources:
         if f is None:
             continue
-        seeds = set(range(10))
         eps = [e for e in f.episodes if e["world"] == world and e["seed"] in seeds and
                e["planner"] in ("foam", "lidar-only")]
         cells = {(c["planner"], c["speed_m_s"]): c for c in aggregate(eps)}
@@ -249,7 +254,7 @@ def factor_table(flown: Sequence[Flown]) -> str:
         rows.append(f"| {label} | " + " | ".join(cols) + " |")
     head = ("| factor | " + " | ".join(f"`foam` {v:g}" for v in speeds) + " | " +
             " | ".join(f"`lidar-only` {v:g}" for v in speeds) + " |")
-    return "\n".join([head, "|---|" + "---|" * 6, *rows]) + "\n"
+    return "\n".join([head, "|---|" + "---|" * 2 * len(speeds), *rows]) + "\n"
 
 
 def write(flown: Sequence[Flown], path: Path, pictures: Path | None) -> None:
@@ -290,7 +295,8 @@ world of true pose and instantaneous sensors, `vehicle` the realism profile
                                f"({pictures.name}/{pic.name})\n")
                     break
     if any(f.table.name.startswith("factor-") for f in flown):
-        out.append("\n## What each realism factor costs\n\nForest, seeds 0–9, success · "
+        out.append(f"\n## What each realism factor costs\n\nForest, seeds {FACTOR_SEEDS}, "
+                   "success · "
                    "speed ratio; each factor alone (`--set realism.<factor>=true`), none, "
                    "and all of them (`--realism vehicle`). A lidar-only planner renders no "
                    "camera, so the camera's factors have no row for it.\n\n" +
