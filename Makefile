@@ -39,6 +39,11 @@ results: $(STAMP)
 compose-test: $(STAMP)
 	$(BIN)/python deploy/docker/compose_test.py
 
+# not part of `make test`: boots the systemd units on an emulated arm64 Debian (debootstrap,
+# qemu-user-static, systemd-nspawn; as root) and checks them (see docs/deploy.md)
+jetson-test: $(STAMP)
+	$(BIN)/python deploy/jetson/jetson_test.py
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
