@@ -9,7 +9,8 @@ answers each image with its 8-byte sequence number on another key. Each round tr
 bytes and put from a shared-memory buffer (``zenoh.shm.ShmProvider``, both sessions with
 ``transport/shared_memory`` enabled), interleaved, with the subscriber reading the payload
 either way; ``shm_delivered_as_shm`` is the share of the shared-memory puts that reached the
-subscriber still in shared memory (through the router). ``shm_rtt_ratio`` is shared memory over bytes (< 1: shared memory is faster).
+subscriber still in shared memory (through the router). ``shm_rtt_ratio`` is shared
+memory over bytes (< 1: shared memory is faster).
 """
 
 from __future__ import annotations
