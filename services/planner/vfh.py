@@ -86,9 +86,10 @@ class CertaintyGrid:
         new_origin = cell - n // 2
         shift = new_origin - self.origin
         moved = np.zeros_like(self.c)
-        src = [slice(max(0, s), min(n, n + s)) for s in shift]
-        dst = [slice(max(0, -s), min(n, n - s)) for s in shift]
-        moved[dst[0], dst[1]] = self.c[src[0], src[1]]
+        if np.all(np.abs(shift) < n):  # a jump past the whole grid keeps nothing of it
+            src = [slice(max(0, s), n + min(0, s)) for s in shift]
+            dst = [slice(max(0, -s), n - max(0, s)) for s in shift]
+            moved[dst[0], dst[1]] = self.c[src[0], src[1]]
         self.c, self.origin = moved, new_origin
 
     def cell_of(self, xy: np.ndarray) -> np.ndarray:

@@ -281,3 +281,15 @@ def test_vfh_plus_picks_the_valley_nearest_the_target_in_a_wide_opening():
     # a wide valley on the right: its candidate s_max / 2 sectors inside the border
     assert -math.radians(90) < c.course_rad < -math.radians(10)
     assert c.speed_m_s > 0
+
+
+def test_vfh_plus_keeps_its_grid_when_the_vehicle_jumps_past_it():
+    # a vehicle far from where the grid began (a town's start, an estimate's glitch): the
+    # scrolled grid keeps what still overlaps, or nothing, and goes on
+    v = VfhPlus(VFH_PARAMS["paper"])
+    pole = Scene(poles=[(-9.0, 0.3, 0.2)])
+    # 10 m: between one and two grid widths (7.3 m) back, where the scroll's slices met
+    for pos in (np.array([0.0, 0.0]), np.array([-10.0, 0.0]), np.array([-10.2, 0.0])):
+        c = v.step(pos, np.zeros(2), 0.0, np.array([10.0, 0.0]), 4.5, pole.scan(pos), 40.0)
+    assert math.isfinite(c.course_rad)
+    assert v.grid.c.max() > 0  # the pole's cells after the jump
