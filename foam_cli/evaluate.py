@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from foam_common.config import PLANNER_PRESETS, ConfigError, add_realism_arg, flag_overrides
-from sim.evaluation import Task, run_all
+from sim.evaluation import EpisodeError, Task, run_all
 from sim.metrics import aggregate, markdown_table
 from sim.worlds import BUILDERS
 
@@ -147,8 +147,13 @@ def run(args: argparse.Namespace) -> int:
         f"Ray ({args.address or os.environ.get('RAY_ADDRESS') or f'local, {args.workers} CPUs'})"
     print(f"foam evaluate: {len(tasks)} episodes ({len(worlds)} worlds x {len(speeds)} speeds x "
           f"{len(planners)} planners x {len(seeds)} seeds) on {where} -> {out}")
-    episodes = run_all(tasks, out / "episodes.jsonl", args.workers, progress, args.executor,
-                       args.address)
+    try:
+        episodes = run_all(tasks, out / "episodes.jsonl", args.workers, progress,
+                           args.executor, args.address)
+    except EpisodeError as exc:
+        print()
+        raise SystemExit(f"foam evaluate: an episode failed: {exc} (the episodes flown are "
+                         f"kept in {out}; --log-level DEBUG shows where)") from None
     print()
     cells = aggregate(episodes)
     meta = {"command": shlex.join(["foam", *sys.argv[1:]]),

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
 import multiprocessing as mp
 import os
@@ -12,6 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from foam_common.config import FoamConfig, load_config, planner_preset
+
+log = logging.getLogger(__name__)
 
 TRAJECTORY_EVERY = 3  # keep every 3rd sample (10 Hz) for pictures
 
@@ -50,12 +53,21 @@ def sensors_used(cfg: FoamConfig) -> tuple[bool, bool]:
     return active and cfg.planner.w_camera > 0, active and cfg.planner.w_lidar > 0
 
 
+class EpisodeError(RuntimeError):
+    """An episode that raised: which one, and what (the episodes before it are kept)."""
+
+
 def run_task(task: Task) -> dict:
     """One episode; a plain dict so it crosses process boundaries and lands in JSON."""
-    if task.transport == "zenoh":
-        r, xy = _run_over_zenoh(task)
-    else:
-        r, xy = _run_inproc(task)
+    try:
+        if task.transport == "zenoh":
+            r, xy = _run_over_zenoh(task)
+        else:
+            r, xy = _run_inproc(task)
+    except Exception as exc:  # a planner's or the sim's fault: name the episode
+        log.debug("episode %s failed", task.key, exc_info=True)
+        raise EpisodeError(f"{task.world} seed {task.seed}, {task.planner} at "
+                           f"{task.speed_m_s:g} m/s: {type(exc).__name__}: {exc}") from None
     out = {"world": task.world, "speed_m_s": task.speed_m_s, "planner": task.planner,
            "seed": task.seed, "key": task.key, "transport": task.transport}
     for k, v in r.items():

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.evaluation import Task, run_task
+from sim.evaluation import EpisodeError, Task, run_task
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 FOAM = str(Path(sys.executable).parent / "foam")
@@ -97,3 +97,8 @@ def test_a_sweep_on_a_local_ray_instance_gives_the_local_pools_results(tmp_path)
                            (tmp_path / ex / "episodes.jsonl").read_text().splitlines())
                 for ex in out}
     assert episodes["ray"] == episodes["local"] and len(episodes["ray"]) == 6
+
+
+def test_an_episode_that_fails_is_named_in_one_line():
+    with pytest.raises(EpisodeError, match=r"no-such-world seed 3, foam at 4.5 m/s: "):
+        run_task(Task("no-such-world", 4.5, "foam", 3))
