@@ -47,7 +47,12 @@ def run_router(args: argparse.Namespace) -> int:
         zc = replace(zc, config_file=args.zenoh_config)
     shutdown = Shutdown()
     notifier = SystemdNotifier()
-    session = open_session(zc)
+    try:
+        session = open_session(zc)
+    except Exception as exc:  # zenoh.ZError: a port taken, a bad config file, no shm
+        where = ", ".join(zc.listen) or args.zenoh_config
+        raise SystemExit(f"foam router: cannot start a router on {where}: "
+                         f"{str(exc).split(' at /')[0]}") from None
     print(f"foam router: listening on {', '.join(zc.listen) or args.zenoh_config} "
           f"(Ctrl-C to stop)", flush=True)
     notifier.ready()

@@ -159,3 +159,21 @@ def test_foam_demo_flies_and_writes_its_summary(tmp_path):
     assert (run_dir / "trajectory.png").stat().st_size > 10000
     for name in ("camera", "lidar", "planner", "sim"):  # every service ran as its own process
         assert f"{name} running" in (run_dir / f"{name}.log").read_text()
+
+
+def test_a_router_that_cannot_start_says_why_in_one_line():
+    # its port already taken (another router): the unit's journal gets one line, not a trace
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    first = subprocess.Popen([str(BIN / "foam-router"), "--listen", endpoint],
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        assert first.stdout is not None and "listening" in first.stdout.readline()
+        r = subprocess.run([str(BIN / "foam-router"), "--listen", endpoint],
+                           capture_output=True, text=True, timeout=60)
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.wait(10)
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith(
+        f"foam router: cannot start a router on {endpoint}: ")
