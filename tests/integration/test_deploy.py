@@ -252,6 +252,17 @@ def test_units_are_watched_notify_services_running_real_commands(name):
             assert installed[arg] in (JETSON / "install.sh").read_text()
 
 
+def test_a_router_that_failed_to_start_does_not_keep_the_services_down():
+    # with Requires= a router start that fails (once, at boot) fails every service's start
+    # job for good, and systemd's restart of the router brings none of them back (seen on
+    # the emulated Jetson, make jetson-test); the services reconnect to a router by themselves
+    u = unit("foam@.service")["Unit"]
+    assert "foam-router.service" in u["Wants"].split()
+    assert "foam-router.service" in u["After"].split()
+    assert "foam-router.service" not in u.get("Requires", "").split()
+    assert "foam-router.service" not in u.get("BindsTo", "").split()
+
+
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze")
 def test_systemd_analyze_verifies_the_units(tmp_path):
     # the units as installed, with ExecStart pointing at this machine's scripts
