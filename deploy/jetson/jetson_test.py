@@ -48,6 +48,10 @@ UNITS = ("foam-router", *(f"foam@{s}" for s in SERVICES))
 SIM_ENDPOINT = "tcp/127.0.0.1:7460"  # the host's own router: the machine's takes 7447
 CA = Path("/etc/ssl/certs/ca-certificates.crt")
 VIDEO_S, VIDEO_FPS = 1200, 10
+CREDENTIAL_UNITS = ("systemd-sysusers.service", "systemd-tmpfiles-setup.service",
+                    "systemd-tmpfiles-setup-dev.service", "systemd-tmpfiles-clean.service",
+                    "systemd-sysctl.service", "systemd-firstboot.service", "procps.service")
+NSPAWN_RUN = Path("/run/systemd/nspawn")
 
 
 def log(msg: str) -> None:
@@ -109,6 +113,13 @@ def fresh_machine() -> Path:
         shutil.copy(ca, machine / "usr/local/share/ca-certificates" / ca.name)
     run("chroot", str(machine), "update-ca-certificates")
     (machine / "etc" / "hostname").write_text("jetson\n")
+    # systemd sets a unit's credentials up on a fresh mount that qemu-user cannot make
+    # ("Failed to set up credentials: Invalid argument"): the early units that ask for
+    # optional credentials would fail and drop the boot to rescue mode
+    for unit in CREDENTIAL_UNITS:
+        drop_in = machine / "etc/systemd/system" / f"{unit}.d"
+        drop_in.mkdir(parents=True, exist_ok=True)
+        (drop_in / "qemu-user.conf").write_text("[Service]\nLoadCredential=\n")
     files = run("git", "ls-files", "-co", "--exclude-standard", cwd=ROOT).stdout.split()
     with tarfile.open(WORK / "repo.tar", "w") as tar:
         for f in files:
@@ -126,13 +137,25 @@ class Machine:
         self.root = root
         self.proc: subprocess.Popen | None = None
         self.init_pid = 0
+        self.mounted = False
 
     def boot(self) -> float:
         t0 = time.monotonic()
+        # nspawn removes what it made under /run/systemd/nspawn only on a tmpfs (the host
+        # here boots without systemd, so /run/systemd is a plain directory)
+        if run("findmnt", "-n", "-o", "FSTYPE", str(NSPAWN_RUN),
+               check=False).stdout.strip() != "tmpfs":
+            NSPAWN_RUN.mkdir(parents=True, exist_ok=True)
+            run("mount", "-t", "tmpfs", "tmpfs", str(NSPAWN_RUN))
+            self.mounted = True
         self.log = open(WORK / "boot.log", "ab")  # noqa: SIM115
         self.proc = subprocess.Popen(
             ["systemd-nspawn", "--boot", "-D", str(self.root), "-M", MACHINE_NAME,
-             "--register=no", "--console=pipe", "--resolv-conf=copy-host"],
+             "--register=no", "--keep-unit", "--console=pipe", "--resolv-conf=copy-host",
+             # nspawn's seccomp filter refuses mlock() to what the machine's systemd starts
+             # (EPERM): Zenoh locks its shared-memory segments at start. A Jetson's systemd
+             # filters nothing unless a unit asks.
+             "--system-call-filter=@memlock"],
             stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT)
         end = time.monotonic() + 600
         while time.monotonic() < end and not self.init_pid:
@@ -149,16 +172,16 @@ class Machine:
         raise SystemExit(f"jetson-test: the machine did not finish booting: {WORK / 'boot.log'}")
 
     def _find_init(self) -> int:
+        """The machine's PID 1: the nspawn's child that is pid 1 in its own namespace."""
+        assert self.proc is not None
         for pid in (p for p in os.listdir("/proc") if p.isdigit()):
             try:
-                if (os.readlink(f"/proc/{pid}/root") == str(self.root) and
-                        Path(f"/proc/{pid}/comm").read_text().strip() == "systemd" and
-                        int(pid) != os.getpid()):
-                    status = Path(f"/proc/{pid}/status").read_text()
-                    if re.search(r"^NSpid:\s+\d+\s+1$", status, re.M):
-                        return int(pid)
+                status = Path(f"/proc/{pid}/status").read_text()
             except OSError:
                 continue
+            if (re.search(rf"^PPid:\s+{self.proc.pid}$", status, re.M) and
+                    re.search(r"^NSpid:\s+\d+\s+1$", status, re.M)):
+                return int(pid)
         return 0
 
     def sh(self, script: str, check: bool = True, timeout: float = 600,
@@ -177,15 +200,20 @@ class Machine:
              "/bin/bash", "-c", script], stdout=out, stderr=subprocess.STDOUT)
 
     def poweroff(self) -> None:
-        if self.proc is None or self.proc.poll() is not None:
-            return
-        self.proc.send_signal(signal.SIGTERM)  # nspawn asks the machine's systemd to halt
-        try:
-            self.proc.wait(120)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        log(f"machine powered off (systemd-nspawn pid {self.proc.pid})")
+        if self.proc is not None and self.proc.poll() is None:
+            # nspawn's own halt request is SIGRTMIN+3 to the machine's PID 1, which
+            # qemu-user does not deliver: ask its systemd instead
+            if self.init_pid:
+                self.sh("systemctl poweroff", check=False, timeout=60)
+            try:
+                self.proc.wait(90)  # systemd-shutdown's last reboot() does not end it
+            except subprocess.TimeoutExpired:
+                if self.init_pid:  # the machine's PID 1: its namespace goes with it
+                    os.kill(self.init_pid, signal.SIGKILL)
+                self.proc.wait(60)
+            log(f"machine powered off (systemd-nspawn pid {self.proc.pid})")
+        if self.mounted:
+            run("umount", str(NSPAWN_RUN), check=False)
 
 
 # ---------------------------------------------------------------- the install
@@ -481,6 +509,8 @@ def main(argv: list[str] | None = None) -> int:
     if os.geteuid() != 0:
         raise SystemExit("jetson-test: needs root (debootstrap, binfmt_misc, systemd-nspawn)")
     WORK.mkdir(parents=True, exist_ok=True)
+    # a stop from outside (SIGTERM) still powers the machine off and stops the host's sim
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit("jetson-test: stopped (SIGTERM)"))
     if args.fresh:
         shutil.rmtree(BASE, ignore_errors=True)
     figures: dict = {"date": time.strftime("%Y-%m-%d")}
