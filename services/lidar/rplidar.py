@@ -65,6 +65,8 @@ def open_serial(path: str, baud: int, timeout_s: float = 0.1) -> Port:
         port = serial.Serial(path, baud, timeout=timeout_s)
     except (serial.SerialException, OSError) as e:
         raise RplidarError(f"cannot open {path}: {e}") from e
+    except ValueError as e:  # a rate the port's driver refuses (pyserial's custom baud)
+        raise RplidarError(f"cannot open {path} at {baud} baud: {e}") from e
     return port  # type: ignore[no-any-return]
 
 

@@ -174,3 +174,18 @@ def test_a_vanished_port_is_reopened_with_backoff(device: FakeRplidar) -> None:
         assert lidar.counters["opened"] == 2
     finally:
         lidar.close()
+
+
+def test_a_baud_rate_the_port_refuses_is_a_driver_error_not_a_crash(monkeypatch) -> None:
+    # pyserial raises ValueError when the kernel refuses a custom rate (the S1's 256000
+    # needs termios2; an emulated arm64 machine has none): the service's reopen loop and
+    # foam doctor only catch the driver's own error
+    import serial
+
+    def refuse(*_a: object, **_k: object) -> None:
+        raise ValueError("Failed to set custom baud rate (256000): [Errno 38] Function not "
+                         "implemented")
+
+    monkeypatch.setattr(serial, "Serial", refuse)
+    with pytest.raises(rp.RplidarError, match=r"cannot open /dev/rplidar at 256000 baud: "):
+        rp.open_serial("/dev/rplidar", 256000)
