@@ -25,6 +25,7 @@ to runs/jetson/jetson-test.json and the console. Everything it starts it stops b
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -209,8 +210,13 @@ class Machine:
                 self.proc.wait(90)  # systemd-shutdown's last reboot() does not end it
             except subprocess.TimeoutExpired:
                 if self.init_pid:  # the machine's PID 1: its namespace goes with it
-                    os.kill(self.init_pid, signal.SIGKILL)
-                self.proc.wait(60)
+                    with contextlib.suppress(ProcessLookupError):
+                        os.kill(self.init_pid, signal.SIGKILL)
+                try:
+                    self.proc.wait(20)
+                except subprocess.TimeoutExpired:  # nspawn itself waits on: it is ours
+                    self.proc.kill()
+                    self.proc.wait()
             log(f"machine powered off (systemd-nspawn pid {self.proc.pid})")
         if self.mounted:
             run("umount", str(NSPAWN_RUN), check=False)
@@ -280,7 +286,10 @@ def configure(m: Machine, video: Path) -> None:
     for old, new in ((r'source = "/dev/video0"', 'source = "/var/lib/camera.avi"'),
                      (r'resolution = "640x480"', 'resolution = "320x240"'),
                      (r"fps = 30.0", f"fps = {VIDEO_FPS:.1f}"),
-                     (r'connection = "/dev/ttyTHS1"', 'connection = "udpin:0.0.0.0:14550"')):
+                     (r'connection = "/dev/ttyTHS1"', 'connection = "udpin:0.0.0.0:14550"'),
+                     # qemu-user has no termios2 ioctl, which the S1's custom 256000 baud
+                     # needs (pyserial: "Function not implemented"); a standard rate here
+                     ("baud = 256000", "baud = 230400")):
         if old not in toml:
             raise SystemExit(f"jetson-test: {old!r} is no longer in deploy/config/vehicle.toml")
         toml = toml.replace(old, new, 1)
@@ -408,12 +417,14 @@ def run_checks(m: Machine, checks: Checks, figures: dict) -> None:
     checks.record("units active", ok, f"{', '.join(UNITS)} active after "
                   f"{figures['start_s']} s" if ok else
                   ", ".join(f"{u} {unit_show(m, u).get('ActiveState')}" for u in UNITS))
-    time.sleep(10)
+    time.sleep(15)
     live = status_from_outside()
-    want = {f"{s}" for s in SERVICES}
-    seen = {name.split("-", 1)[0] if "-" in name else name for name in live}
-    checks.record("foam status from outside", want <= seen,
-                  f"live over tcp/127.0.0.1:7447: {', '.join(sorted(live)) or 'nothing'}")
+    published = {n: live.get(n, {}).get("counters", {}).get("published", 0) for n in SERVICES}
+    flowing = all(published[n] > 0 for n in ("camera", "lidar"))
+    checks.record("foam status from outside", set(SERVICES) <= set(live) and flowing,
+                  "over tcp/127.0.0.1:7447: " + ", ".join(
+                      f"{n} {live[n].get('mode', '?')} ({published[n]} published)"
+                      if n in live else f"{n} NOT LIVE" for n in SERVICES))
     figures["rss_mb"] = rss_mb(m)
     log(f"RSS per service [MB]: {figures['rss_mb']}")
 
@@ -444,8 +455,10 @@ def run_checks(m: Machine, checks: Checks, figures: dict) -> None:
     figures["doctor"] = doctor.stdout[-4000:]
     try:
         report = json.loads(doctor.stdout)
-        summary = report.get("summary", report)
-        checks.record("foam doctor inside", True, f"ran (exit {doctor.returncode}): {summary}")
+        lines = "; ".join(f"{c['group']}/{c['name']} {c['status']}"
+                          for c in report.get("checks", []))
+        checks.record("foam doctor inside", "Traceback" not in doctor.stderr,
+                      f"exit {doctor.returncode}, {report.get('summary')}: {lines}")
     except ValueError:
         checks.record("foam doctor inside", False,
                       f"exit {doctor.returncode}: {(doctor.stdout + doctor.stderr)[-300:]}")
@@ -454,6 +467,7 @@ def run_checks(m: Machine, checks: Checks, figures: dict) -> None:
     wait_units(m, UNITS, "active", 300)
     t0 = time.monotonic()
     m.sh("systemctl stop foam.target", timeout=120)
+    wait_units(m, UNITS, "inactive", 60)  # the PartOf stops run on after the target's
     dt = time.monotonic() - t0
     shown = {u: unit_show(m, u) for u in UNITS}
     clean = all(s.get("ActiveState") == "inactive" and s.get("Result") == "success"
@@ -466,25 +480,41 @@ def run_checks(m: Machine, checks: Checks, figures: dict) -> None:
 
 
 def fake_lidar_gone(m: Machine, checks: Checks, figures: dict):
-    """No /dev/rplidar: the lidar unit fails clearly and backs off; the rest runs."""
-    m.sh("kill $(cat /run/rplidar_fake.pid); rm -f /dev/rplidar; systemctl restart foam@lidar",
-         check=False)
-    time.sleep(45)
+    """No /dev/rplidar: the lidar service says so and retries with back-off (its own, up to
+    5 s, so that the unit's restart limit is never spent on an unplugged cable) while the
+    rest runs; the device back, it streams again."""
+    m.sh("kill $(cat /run/rplidar_fake.pid); rm -f /dev/rplidar", check=False)
+    time.sleep(20)
+    lidar = status_from_outside().get("lidar", {})
     s = unit_show(m, "foam@lidar")
-    msg = m.sh("journalctl -u foam@lidar --no-pager -o cat -n 200 | grep -i -m1 "
-               "-E 'rplidar|no such|cannot|serial'", check=False).stdout.strip()
+    msg = m.sh("journalctl -u foam@lidar --no-pager -o cat -n 50 | grep -m1 "
+               "'rplidar /dev/rplidar: cannot open'", check=False).stdout.strip()
+    retries = m.sh("journalctl -u foam@lidar --no-pager -o cat | grep -c 'reopening in'",
+                   check=False).stdout.strip()
     rest = all(unit_show(m, u).get("ActiveState") == "active"
                for u in UNITS if u != "foam@lidar")
-    ok = (s.get("ActiveState") in ("activating", "failed") and rest and bool(msg))
-    figures["missing_device"] = {"state": s, "message": msg}
-    checks.record("a missing lidar fails clearly and backs off", ok,
-                  f"foam@lidar {s.get('ActiveState')}/{s.get('SubState')} after "
-                  f"NRestarts={s.get('NRestarts')}; says {msg!r}; the rest "
-                  f"{'active' if rest else 'NOT active'}")
+    ok = lidar.get("mode") == "device lost" and bool(msg) and rest
+    figures["missing_device"] = {"unit": s, "status_mode": lidar.get("mode"),
+                                 "message": msg, "retries_logged": retries}
+    checks.record("a missing lidar says so and backs off while the rest runs", ok,
+                  f"foam status: lidar {lidar.get('mode')!r} ({lidar.get('reason', '')!r}); "
+                  f"journal: {msg[-120:]!r}, {retries} retries logged; unit "
+                  f"{s.get('ActiveState')}; the rest {'active' if rest else 'NOT active'}")
 
     def back() -> None:
+        before = status_from_outside().get("lidar", {}).get("counters", {}).get("published", 0)
+        t0 = time.monotonic()
         start_fake_lidar(m)
-        m.sh("systemctl reset-failed foam@lidar; systemctl start foam@lidar", check=False)
+        end = t0 + 60
+        after = before
+        while time.monotonic() < end and after <= before:
+            time.sleep(2)
+            after = status_from_outside().get("lidar", {}).get("counters", {}).get(
+                "published", 0)
+        figures["device_back_s"] = round(time.monotonic() - t0, 1)
+        checks.record("the lidar back, it streams again", after > before,
+                      f"publishing again {figures['device_back_s']} s after the device "
+                      f"came back ({before} -> {after} published)")
     return back
 
 
