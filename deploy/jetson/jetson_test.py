@@ -289,7 +289,7 @@ def configure(m: Machine, video: Path) -> None:
                      (r'connection = "/dev/ttyTHS1"', 'connection = "udpin:0.0.0.0:14550"'),
                      # qemu-user has no termios2 ioctl, which the S1's custom 256000 baud
                      # needs (pyserial: "Function not implemented"); a standard rate here
-                     ("baud = 256000", "baud = 230400")):
+                     ("baud = 256000", "baud = 115200")):
         if old not in toml:
             raise SystemExit(f"jetson-test: {old!r} is no longer in deploy/config/vehicle.toml")
         toml = toml.replace(old, new, 1)
