@@ -6,7 +6,11 @@ On the forest world, camera at 30 Hz + lidar (920 beams) at 10 Hz + physics at 2
 flown by a scripted weave (no perception, so the figure is the sim's own cost):
 ``rtf_320x240`` and ``rtf_640x480``, ``rtf_no_camera`` (no rendering: the path of
 planners that do not read the camera); also the median cost per camera frame and per
-lidar turn, and which renderer ran.
+lidar turn, and which renderer ran. ``rtf_ideal`` / ``rtf_vehicle``: the episode's own loop
+(sensors, the state the planner gets, physics) hovering and yawing in the forest, in the
+ideal world and in the realism profile, interleaved; ``realism_rtf_ratio`` is vehicle over
+ideal (the profile's cost: blur and rolling shutter per frame, a lidar beam cast per
+physics step, the estimate, the wind).
 """
 
 from __future__ import annotations
@@ -70,6 +74,24 @@ def run(resolution: str, seconds: float, camera: bool = True, renderer: str = "a
             f"renderer_{resolution}": renderer}
 
 
+def profile_loop(realism: str, seconds: float) -> float:
+    """Simulated over wall seconds of the whole loop, hovering and yawing (no contact)."""
+    cfg = load_config(overrides=[f"sim.realism={realism}", "sim.t_max_s=1000"], env={})
+    ep = Episode(build_world("forest", 0), cfg)
+    try:
+        t0 = time.perf_counter()
+        for k in range(int(seconds * cfg.sim.control_hz)):
+            ep.sensors()
+            ep.state()
+            yaw = 0.8 * math.sin(k / 15)
+            ep.apply(VelocityCommand(ep.time_ns, k, ep.time_ns, 0.0, yaw, yaw, 2.0, False))
+            if ep.advance():
+                break
+        return ep.time_ns / 1e9 / (time.perf_counter() - t0)
+    finally:
+        ep.close()
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--json", help="write the figures here")
@@ -81,6 +103,13 @@ def main() -> None:
     for res in ("320x240", "640x480"):
         out.update(run(res, args.seconds, renderer=args.renderer))
     out.update(run("320x240", args.seconds, camera=False))
+    rtf: dict[str, list[float]] = {"ideal": [], "vehicle": []}
+    for _ in range(3):  # interleaved: the machine's load falls on both alike
+        for realism in rtf:
+            rtf[realism].append(profile_loop(realism, args.seconds / 2))
+    for realism, values in rtf.items():
+        out[f"rtf_{realism}"] = round(statistics.median(values), 3)
+    out["realism_rtf_ratio"] = round(out["rtf_vehicle"] / out["rtf_ideal"], 3)
     report(out, args.json)
 
 
