@@ -205,8 +205,9 @@ def world_table(world: str, flown: Sequence[Flown]) -> str:
                     if e["planner"] == "oracle" and e["realism"] == "ideal"]
     rows: dict[tuple[str, str], dict[float, dict]] = {}
     for realism in ("ideal", "vehicle"):
-        eps = [e for f in flown for e in f.episodes if e["world"] == world and
-               e["realism"] == realism and not f.table.sets]
+        # a cell two tables fly (straight in the forests and the baselines) counts once
+        eps = list({e["key"]: e for f in flown for e in f.episodes if e["world"] == world and
+                    e["realism"] == realism and not f.table.sets}.values())
         if not eps:
             continue
         extra = [] if realism == "ideal" else [e for e in ideal_oracle if e["world"] == world]

@@ -31,6 +31,8 @@ def test_the_generator_flies_its_tables_and_writes_the_document(tmp_path):
     # a row per planner and world profile; the oracle measures itself at 1
     assert any(r.startswith("| `oracle` | ideal | 100 %") and "×1.00" in r for r in rows)
     assert any(r.startswith("| `lidar-only` | vehicle |") for r in rows)
+    # straight flies in two quick tables, the same two seeds: counted once (0 of 2, not 4)
+    assert any(r.startswith("| `straight` | ideal | 0 % (0–66)") for r in rows), rows
     assert "foam evaluate --world pole" in text
     stamp = json.loads((tmp_path / "runs" / "forests" / "flown.json").read_text())
     assert stamp["flights"] == results.table_fingerprint(results.quick()[0])
