@@ -283,6 +283,9 @@ the straight-line distance over (time × commanded speed), successes only. `idea
 world of true pose and instantaneous sensors, `vehicle` the realism profile
 (docs/realism.md).
 """]
+    if pictures is not None and pictures.exists():  # the document's own folder: this run's
+        for old in pictures.glob("*.png"):
+            old.unlink()
     for w in worlds:
         out.append(f"\n## `{w}`\n\n" + world_table(w, flown))
         if pictures is not None:
