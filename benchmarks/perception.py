@@ -168,7 +168,9 @@ def forest_scans(n: int, rng: np.random.Generator) -> list[np.ndarray]:
     return out
 
 
-SCAN_SPACING_M = 1.5  # forest_scans' viewpoints advance this much along x
+SPEED_M_S = 7.0
+# forest_scans' viewpoints advance this much along x: one scan period (10 Hz) at the speed
+SCAN_SPACING_M = SPEED_M_S * 0.1
 
 
 def bench_planner(n: int, mode: str) -> dict:
@@ -178,10 +180,10 @@ def bench_planner(n: int, mode: str) -> dict:
     core = PlannerCore(cfg.planner, 9, math.radians(90))
     rng = np.random.default_rng(2)
     t0_ns = 10**10
-    state0 = VehicleState(t0_ns, 1, (0.0, 0.0, 2.0), (7.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0,
-                          True, "X")
+    state0 = VehicleState(t0_ns, 1, (0.0, 0.0, 2.0), (SPEED_M_S, 0.0, 0.0), 0.0, 0.0, 0.0,
+                          0.0, True, "X")
     goal_x = (n // 3 + 40) * SCAN_SPACING_M
-    core.set_goal(Goal(t0_ns, 1, (goal_x, 0.0, 2.0), 7.0, 1.0, (0.0, 0.0, 2.0)), state0)
+    core.set_goal(Goal(t0_ns, 1, (goal_x, 0.0, 2.0), SPEED_M_S, 1.0, (0.0, 0.0, 2.0)), state0)
     scans = forest_scans(n // 3 + 1, rng)  # a straight flight, never looping back
     inf9 = (math.inf,) * 9
     times = []
@@ -197,9 +199,11 @@ def bench_planner(n: int, mode: str) -> dict:
                               tuple(rng.uniform(1, 20, 9)),
                               polar_range_m=scans[i // 3],
                               polar_seen_m=np.full(360, np.inf, np.float32))
-        x = (i // 3) * SCAN_SPACING_M  # where its scan was taken
-        state = VehicleState(t, i, (x, 0.0, 2.0), (7.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, True,
-                             "X")
+        # flying on between scans (a state that jumps a scan's spacing at once is a GPS
+        # glitch to the planner's memory, which then takes the trunks for movers)
+        x = i / 3 * SCAN_SPACING_M
+        state = VehicleState(t, i, (x, 0.0, 2.0), (SPEED_M_S, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0,
+                             True, "X")
         t1 = time.perf_counter()
         core.step(t, state, cam, lid)
         times.append((time.perf_counter() - t1) * 1e3)
