@@ -28,6 +28,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/perception.py --json runs/bench/perception.json
 	$(BIN)/python benchmarks/simulator.py --json runs/bench/sim.json
 	$(BIN)/python benchmarks/latency.py --json runs/bench/latency.json
+	$(BIN)/python benchmarks/zenoh_shm.py --json runs/bench/zenoh_shm.json
 
 # flies the published cells at the current commit (hours on 2 cores; it resumes) and
 # writes docs/results.md from them
