@@ -81,6 +81,8 @@ def published() -> list[Table]:
         Table("worlds", ("pole", "bugtrap", "town", "glass", "forest-limbs"), (4.5,),
               ("foam", "lidar-only", "paper", "straight", "oracle"), "0-9",
               about="the other worlds, ideal world"),
+        Table("worlds-fast", ("pole", "bugtrap", "town"), (7.0, 10.0), ("foam", "lidar-only"),
+              "0-4", about="the other worlds at speed, beside the baselines"),
         Table("baselines", ("pole", "forest", "forest-dense", "bugtrap", "town"), (4.5,),
               (*BASELINES, "straight"), "0-9", about="the autopilots' avoidance and VFH+"),
         Table("baselines-fast", ("pole", "forest", "forest-dense", "bugtrap", "town"),
