@@ -112,6 +112,7 @@ class Machine:
         self.proc: subprocess.Popen | None = None
         self.init_pid = 0
         self.mounted = False
+        self.spawned: list[subprocess.Popen] = []
 
     def boot(self) -> float:
         t0 = time.monotonic()
@@ -168,10 +169,13 @@ class Machine:
                    check=check, timeout=timeout)
 
     def spawn(self, script: str, log_name: str) -> subprocess.Popen:
+        """A background command inside the machine; ended with the machine."""
         out = open(WORK / log_name, "ab")  # noqa: SIM115
-        return subprocess.Popen(
+        proc = subprocess.Popen(
             ["nsenter", "-t", str(self.init_pid), "-m", "-u", "-i", "-n", "-p", "-r", "-w",
              "/bin/bash", "-c", script], stdout=out, stderr=subprocess.STDOUT)
+        self.spawned.append(proc)
+        return proc
 
     def poweroff(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
@@ -191,5 +195,9 @@ class Machine:
                     self.proc.kill()
                     self.proc.wait()
             log(f"machine powered off (systemd-nspawn pid {self.proc.pid})")
+        for p in self.spawned:  # the nsenter of each background command, its child gone
+            if p.poll() is None:
+                p.kill()
+                p.wait()
         if self.mounted:
             run("umount", str(NSPAWN_RUN), check=False)
