@@ -38,7 +38,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from report import report
+from report import percentile, report
 
 from foam_common import messages as m
 from foam_common.bus import Bus, open_session, router_config
@@ -46,10 +46,6 @@ from foam_common.codec import decode, encode
 from foam_common.config import load_config
 
 W, H = 640, 480
-
-
-def percentile(xs: list[float], q: float) -> float:
-    return round(float(np.percentile(xs, q)), 3) if xs else float("nan")
 
 
 def zenoh_hop(endpoint: str, n: int = 300) -> dict:

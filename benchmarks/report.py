@@ -7,6 +7,13 @@ import os
 import platform
 from pathlib import Path
 
+import numpy as np
+
+
+def percentile(xs: list[float], q: float) -> float:
+    """The q-th percentile, to 3 decimals; NaN for no samples."""
+    return round(float(np.percentile(xs, q)), 3) if xs else float("nan")
+
 
 def report(figures: dict, json_path: str | None, machine: str = "") -> None:
     figures["machine"] = machine or f"{platform.machine()}, {os.cpu_count()} cores"

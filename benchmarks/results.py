@@ -30,6 +30,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from foam_cli.evaluate import parse_seeds  # noqa: E402
 from sim.metrics import aggregate  # noqa: E402
 
 GOLDEN = REPO / "tests/golden/trajectories.json"
@@ -240,8 +241,7 @@ def factor_table(flown: Sequence[Flown]) -> str:
     sources += [(f, base.get(f"factor-{f}"), "ideal") for f in FACTORS]
     sources += [("all (vehicle)", base.get("forests-vehicle"), "vehicle")]
     speeds = FACTOR_SPEEDS
-    first, last = (int(x) for x in FACTOR_SEEDS.split("-"))
-    seeds = set(range(first, last + 1))
+    seeds = set(parse_seeds(FACTOR_SEEDS))
     for label, f, _ in sources:
         if f is None:
             continue

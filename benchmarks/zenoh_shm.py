@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 import zenoh
-from report import report
+from report import percentile, report
 
 W, H = 640, 480
 PAYLOAD = W * H
@@ -55,10 +55,6 @@ def echo(endpoint: str) -> None:
     print("ready", flush=True)
     sys.stdin.read()  # until the parent closes it
     s.close()
-
-
-def percentile(xs: list[float], q: float) -> float:
-    return round(float(np.percentile(xs, q)), 3) if xs else float("nan")
 
 
 def main() -> None:
