@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import shlex
 import shutil
 import signal
 import subprocess
@@ -162,7 +163,7 @@ class Machine:
     def sh(self, script: str, check: bool = True, timeout: float = 600,
            env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
         """A shell command inside the booted machine, as root."""
-        pre = " ".join(f"{k}={v!r}" for k, v in (env or {}).items())
+        pre = " ".join(f"{k}={shlex.quote(v)}" for k, v in (env or {}).items())
         return run("nsenter", "-t", str(self.init_pid), "-m", "-u", "-i", "-n", "-p", "-r",
                    "-w", "/usr/bin/env", "-i", "PATH=/usr/sbin:/usr/bin:/sbin:/bin",
                    "HOME=/root", "/bin/bash", "-c", f"{pre} {script}" if pre else script,

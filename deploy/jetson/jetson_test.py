@@ -14,9 +14,10 @@ What a user does on a Jetson, on this machine's Debian packages (needs root):
 5. ``systemctl enable --now foam.target`` and checks each unit: active and healthy in
    ``foam status`` from outside over the network; a service frozen with SIGSTOP is
    restarted by the watchdog; a killed one by ``Restart=`` while the others stay up; the
-   journal holds each service's lines; without /dev/rplidar the lidar unit fails with a
-   clear message and backs off while the rest runs; ``systemctl stop foam.target`` stops
-   everything cleanly; ``foam doctor`` runs inside.
+   journal holds each service's lines; without /dev/rplidar the lidar service says
+   "device lost" and retries with its own back-off while the rest runs, and streams again
+   when the device is back; ``systemctl stop foam.target`` stops everything cleanly;
+   ``foam doctor`` runs inside.
 
 Figures (install time, wheel or build per dependency, restart times, RSS per service) go
 to runs/jetson/jetson-test.json and the console. Everything it starts it stops by pid.
@@ -199,8 +200,8 @@ class Checks:
     def __init__(self) -> None:
         self.results: list[dict] = []
 
-    def record(self, name: str, ok: bool, detail: str, **figures: object) -> None:
-        self.results.append({"check": name, "ok": ok, "detail": detail, **figures})
+    def record(self, name: str, ok: bool, detail: str) -> None:
+        self.results.append({"check": name, "ok": ok, "detail": detail})
         log(f"{'PASS' if ok else 'FAIL'} {name}: {detail}")
 
 
