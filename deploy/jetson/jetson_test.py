@@ -167,16 +167,25 @@ class HostSide:
 # ---------------------------------------------------------------- checks
 
 
+def units_show(m: Machine, units: tuple[str, ...] = UNITS) -> dict[str, dict[str, str]]:
+    """The units' states in one ``systemctl show`` (one nsenter: slow under emulation)."""
+    out = m.sh(f"systemctl show {' '.join(units)} -p Id,ActiveState,SubState,MainPID,"
+               "NRestarts,Result,ExecMainStatus,ExecMainCode", check=False).stdout
+    shown = {}
+    for block in out.strip().split("\n\n"):
+        props = dict(line.split("=", 1) for line in block.splitlines() if "=" in line)
+        shown[props.get("Id", "").removesuffix(".service")] = props
+    return {u: shown.get(u, {}) for u in units}
+
+
 def unit_show(m: Machine, unit: str) -> dict[str, str]:
-    out = m.sh(f"systemctl show {unit} -p ActiveState,SubState,MainPID,NRestarts,Result,"
-               "ExecMainStatus,ExecMainCode", check=False).stdout
-    return dict(line.split("=", 1) for line in out.splitlines() if "=" in line)
+    return units_show(m, (unit,))[unit]
 
 
 def wait_units(m: Machine, units: tuple[str, ...], state: str, timeout_s: float) -> bool:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        if all(unit_show(m, u).get("ActiveState") == state for u in units):
+        if all(s.get("ActiveState") == state for s in units_show(m, units).values()):
             return True
         time.sleep(1)
     return False
@@ -238,7 +247,7 @@ def run_checks(m: Machine, checks: Checks, figures: dict) -> None:
     figures["start_s"] = round(time.monotonic() - t0, 1)
     checks.record("units active", ok, f"{', '.join(UNITS)} active after "
                   f"{figures['start_s']} s" if ok else
-                  ", ".join(f"{u} {unit_show(m, u).get('ActiveState')}" for u in UNITS))
+                  ", ".join(f"{u} {s.get('ActiveState')}" for u, s in units_show(m).items()))
     time.sleep(15)
     live = status_from_outside()
     published = {n: live.get(n, {}).get("counters", {}).get("published", 0) for n in SERVICES}
@@ -255,10 +264,11 @@ def run_checks(m: Machine, checks: Checks, figures: dict) -> None:
     checks.record("watchdog restarts a frozen service", ok,
                   f"foam@planner SIGSTOP -> active again with a new pid after {dt:.1f} s "
                   f"(WatchdogSec=5, RestartSec=2; NRestarts={n})")
-    others = {u: unit_show(m, u).get("MainPID") for u in UNITS if u != "foam@lidar"}
+    others = {u: s.get("MainPID") for u, s in units_show(m).items() if u != "foam@lidar"}
     ok, dt, n = restart_after(m, "foam@lidar", "KILL", 60)
     figures["kill_restart_s"] = round(dt, 1)
-    same = all(unit_show(m, u).get("MainPID") == pid for u, pid in others.items())
+    now = units_show(m)
+    same = all(now[u].get("MainPID") == pid for u, pid in others.items())
     checks.record("a killed service restarts, the others stay", ok and same,
                   f"foam@lidar SIGKILL -> active again after {dt:.1f} s (NRestarts={n}); "
                   f"the other units' pids {'unchanged' if same else 'CHANGED'}")
@@ -291,7 +301,7 @@ def run_checks(m: Machine, checks: Checks, figures: dict) -> None:
     m.sh("systemctl stop foam.target", timeout=120)
     wait_units(m, UNITS, "inactive", 60)  # the PartOf stops run on after the target's
     dt = time.monotonic() - t0
-    shown = {u: unit_show(m, u) for u in UNITS}
+    shown = units_show(m)
     clean = all(s.get("ActiveState") == "inactive" and s.get("Result") == "success"
                 for s in shown.values())
     figures["stop_s"] = round(dt, 1)
@@ -313,8 +323,8 @@ def fake_lidar_gone(m: Machine, checks: Checks, figures: dict):
                "'rplidar /dev/rplidar: cannot open'", check=False).stdout.strip()
     retries = m.sh("journalctl -u foam@lidar --no-pager -o cat | grep -c 'reopening in'",
                    check=False).stdout.strip()
-    rest = all(unit_show(m, u).get("ActiveState") == "active"
-               for u in UNITS if u != "foam@lidar")
+    rest = all(st.get("ActiveState") == "active"
+               for u, st in units_show(m).items() if u != "foam@lidar")
     ok = lidar.get("mode") == "device lost" and bool(msg) and rest
     figures["missing_device"] = {"unit": s, "status_mode": lidar.get("mode"),
                                  "message": msg, "retries_logged": retries}
