@@ -77,6 +77,20 @@ def recordings_table(episodes: list[dict]) -> str:
     return "\n".join(out) + "\n"
 
 
+def _check_fleet(worlds: list[str], vehicles: int, transport: str, record: str | None
+                 ) -> None:
+    from sim.worlds import build_world, place_vehicles
+
+    if transport != "inproc" or record:
+        raise ConfigError("--vehicles: a fleet is evaluated in-process (--transport inproc), "
+                          "without --record")
+    for w in worlds:
+        try:
+            place_vehicles(build_world(w, 0), vehicles)
+        except ValueError as exc:
+            raise ConfigError(f"--vehicles {vehicles}: {exc}") from None
+
+
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--world", "--worlds", dest="worlds", default="forest",
                    help=f"comma-separated: {', '.join(BUILDERS)} or world files")
@@ -94,6 +108,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="local: processes on this machine; ray: a local Ray instance, or the "
                         "Ray cluster at --address / RAY_ADDRESS (the cluster extra)")
     p.add_argument("--address", help="a Ray cluster's address, e.g. ray://head:10001 or auto")
+    p.add_argument("--vehicles", type=int, default=1,
+                   help="a fleet in each episode (crossing: 2-8), in-process; an episode "
+                        "succeeds when every vehicle reaches its goal")
     p.add_argument("--camera", default=None, help="camera resolution, e.g. 320x240")
     add_realism_arg(p)
     p.add_argument("--fault", default="", metavar="KIND@Ts[,...]",
@@ -118,7 +135,10 @@ def run(args: argparse.Namespace) -> int:
                                                        ("fault", "sim.faults")))]
         from foam_common.config import load_config
 
-        load_config(overrides=overrides, env={})  # refuse a bad --set before running
+        load_config(overrides=[*overrides, f"sim.vehicles={args.vehicles}"],
+                    env={})  # refuse a bad --set before running
+        if args.vehicles > 1:
+            _check_fleet(worlds, args.vehicles, args.transport, args.record)
     except ConfigError as exc:
         raise SystemExit(f"foam evaluate: {exc}") from None
     out = Path(args.out)
@@ -127,8 +147,8 @@ def run(args: argparse.Namespace) -> int:
     if args.record:
         record_dir.mkdir(exist_ok=True)
     tasks = [Task(w, v, p, s, tuple(overrides), args.transport, args.record or "",
-                  str(record_dir)) for w in worlds for v in speeds for p in planners
-             for s in seeds]
+                  str(record_dir), args.vehicles) for w in worlds for v in speeds
+             for p in planners for s in seeds]
     started = time.monotonic()
     ok = {"n": 0, "s": 0}
 

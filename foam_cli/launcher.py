@@ -29,7 +29,7 @@ from foam_common.config import (
     load_config,
     planner_preset,
 )
-from foam_common.keys import Keys, SimKeys
+from foam_common.keys import Keys, SimKeys, vehicle_ids
 from foam_common.manifests import MANIFESTS, console_script
 from foam_common.runtime import Shutdown
 
@@ -63,7 +63,7 @@ class Child:
 # paced by the wall clock (real time, or an autopilot over MAVLink), the planner decides as
 # soon as perception answers; in lockstep it decides on the state, as in-process
 LAUNCH_FLAGS = (("world", "sim.world"), ("speed", "sim.speed_m_s"), ("seed", "sim.world_seed"),
-                ("realism", "sim.realism"),
+                ("realism", "sim.realism"), ("vehicles", "sim.vehicles"),
                 ("realtime", "planner.decide_on=any"), ("autopilot", "planner.decide_on=any"),
                 ("realtime", "sim.lockstep=false"))
 
@@ -92,10 +92,11 @@ class Launcher:
             raise ConfigError(f"--services: {', '.join(sorted(unknown))} not among "
                               f"{', '.join(SERVICES)}")
 
-    def child_env(self) -> dict[str, str]:
+    def child_env(self, vehicle_id: str | None = None) -> dict[str, str]:
         env = dict(os.environ)
         env.update({"FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": self.endpoint,
-                    "FOAM_VEHICLE_ID": self.cfg.vehicle_id, "PYTHONUNBUFFERED": "1"})
+                    "FOAM_VEHICLE_ID": vehicle_id or self.cfg.vehicle_id,
+                    "PYTHONUNBUFFERED": "1"})
         env.pop("FOAM_ZENOH_LISTEN", None)
         return env
 
@@ -103,25 +104,32 @@ class Launcher:
         sets = [a for o in self.overrides for a in ("--set", o)]
         if self.args.config:
             sets += ["--config", self.args.config]
+        vids = vehicle_ids(self.cfg.sim.vehicles, self.cfg.vehicle_id)
         for name in self.services:
-            argv = console_script(name) + sets
-            if self.autopilot and name == "sim":
-                via = getattr(self.args, "mavlink_via", None) or f"127.0.0.1:{SIM_MAVLINK_PORT}"
-                argv += ["--autopilot", self.autopilot, "--mavlink", f"udpout:{via}"]
-            if self.autopilot and name == "mavlink":
-                argv += ["--connection", f"udpin:127.0.0.1:{SIM_MAVLINK_PORT}"]
-            if name == "record":
-                argv += self.record_args
-            if name == "sim" and self.args.exit_after:
-                argv += ["--exit-after"]
-                if self.run_dir:
-                    argv += ["--result-json", str(self.run_dir / "result.json")]
-            log_path = self.run_dir / f"{name}.log" if self.run_dir else None
-            child = Child(name, argv, self.child_env(), log_path)
-            child.start()
-            self.children.append(child)
-            if name == "record":
-                self._wait_live(name, child)
+            # a fleet: each vehicle's own services; one sim flies them all
+            for vid in vids if name not in ("sim", "record") else vids[:1]:
+                self._spawn(name, sets, vid if len(vids) > 1 else None)
+
+    def _spawn(self, name: str, sets: list[str], vid: str | None) -> None:
+        argv = console_script(name) + sets
+        if self.autopilot and name == "sim":
+            via = getattr(self.args, "mavlink_via", None) or f"127.0.0.1:{SIM_MAVLINK_PORT}"
+            argv += ["--autopilot", self.autopilot, "--mavlink", f"udpout:{via}"]
+        if self.autopilot and name == "mavlink":
+            argv += ["--connection", f"udpin:127.0.0.1:{SIM_MAVLINK_PORT}"]
+        if name == "record":
+            argv += self.record_args
+        if name == "sim" and self.args.exit_after:
+            argv += ["--exit-after"]
+            if self.run_dir:
+                argv += ["--result-json", str(self.run_dir / "result.json")]
+        label = f"{name}-{vid}" if vid and name not in ("sim", "record") else name
+        log_path = self.run_dir / f"{label}.log" if self.run_dir else None
+        child = Child(label, argv, self.child_env(vid), log_path)
+        child.start()
+        self.children.append(child)
+        if name == "record":
+            self._wait_live(name, child)
 
     def _wait_live(self, name: str, child: Child, timeout_s: float = 20.0) -> None:
         """Until the service's liveliness token shows (or it dies): the recorder is up
@@ -177,28 +185,31 @@ class Launcher:
 class Progress:
     """Prints the flight as it goes: position, speed, planner mode, once a second."""
 
-    def __init__(self, bus: Bus) -> None:
+    def __init__(self, bus: Bus, vids: list[str]) -> None:
         self.lock = threading.Lock()
-        self.state: m.VehicleState | None = None
-        self.decision: m.PlannerDecision | None = None
+        self.fleet = len(vids) > 1
+        self.decisions: dict[str, m.PlannerDecision] = {}
         self.result: m.EpisodeResult | None = None
-        self._last_print = -1.0
-        bus.subscribe(bus.keys.state, m.VehicleState, self._on_state)
-        bus.subscribe(bus.keys.decision, m.PlannerDecision,
-                      lambda d, t: setattr(self, "decision", d))
+        self._last_print: dict[str, float] = {}
+        for vid in vids:
+            keys = Keys(vid)
+            bus.subscribe(keys.state, m.VehicleState,
+                          lambda s, t, vid=vid: self._on_state(vid, s))
+            bus.subscribe(keys.decision, m.PlannerDecision,
+                          lambda d, t, vid=vid: self.decisions.__setitem__(vid, d))
         bus.subscribe(SimKeys.episode_result, m.EpisodeResult,
                       lambda r, t: setattr(self, "result", r))
 
-    def _on_state(self, s: m.VehicleState, _t: int) -> None:
-        self.state = s
+    def _on_state(self, vid: str, s: m.VehicleState) -> None:
         t = s.stamp_ns / 1e9
-        if t - self._last_print >= 1.0:
-            self._last_print = t
-            d = self.decision
+        if t - self._last_print.get(vid, -1.0) >= 1.0:
+            self._last_print[vid] = t
+            d = self.decisions.get(vid)
             v = (s.velocity_enu_m_s[0] ** 2 + s.velocity_enu_m_s[1] ** 2) ** 0.5
-            print(f"  t={t:5.1f} s  x={s.position_enu_m[0]:6.1f}  y={s.position_enu_m[1]:6.1f}"
-                  f"  speed={v:4.1f} m/s  planner: {d.mode if d else '-':<8}"
-                  f" {d.sensors if d else ''}", flush=True)
+            who = f"{vid}  " if self.fleet else ""
+            print(f"  {who}t={t:5.1f} s  x={s.position_enu_m[0]:6.1f}  "
+                  f"y={s.position_enu_m[1]:6.1f}  speed={v:4.1f} m/s  planner: "
+                  f"{d.mode if d else '-':<8} {d.sensors if d else ''}", flush=True)
 
 
 def add_up_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
@@ -206,6 +217,9 @@ def add_up_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
                    help="pole | forest | forest-dense | bugtrap | town | FILE")
     p.add_argument("--speed", type=float, default=4.5 if demo else None, help="[m/s]")
     p.add_argument("--seed", type=int, default=None, help="world seed")
+    p.add_argument("--vehicles", type=int, default=None,
+                   help="a fleet: uav1 ... uavN, each with its own camera, lidar and planner "
+                        "(world crossing)")
     add_realism_arg(p)
     p.add_argument("--planner", default="foam", help="foam | paper | lidar-only | ...")
     p.add_argument("--services", default=",".join(DEFAULT_SERVICES),
@@ -282,7 +296,7 @@ def run_demo(args: argparse.Namespace) -> int:
           f"{', '.join(launcher.services)} as processes over Zenoh ({launcher.endpoint}); "
           f"logs in {launcher.run_dir}", flush=True)
     watcher = Bus(router, Keys(cfg.vehicle_id), "demo")  # type: ignore[arg-type]
-    progress = Progress(watcher)
+    progress = Progress(watcher, vehicle_ids(cfg.sim.vehicles, cfg.vehicle_id))
     return _report(launcher, progress, _run(launcher, watcher))  # closing it closes the router
 
 
@@ -295,6 +309,8 @@ def _report(launcher: Launcher, progress: Progress, code: int) -> int:
         return code or 1
     record = json.loads(result_path.read_text())
     r = record["result"]
+    if "vehicles" in record:
+        return _report_fleet(launcher, record)
     import numpy as np
 
     from sim.plot import plot_episode  # only now: matplotlib and the worlds
@@ -316,5 +332,40 @@ def _report(launcher: Launcher, progress: Progress, code: int) -> int:
           f"clearance {float(r['min_clearance_m']):.2f} m, command latency p50 "
           f"{float(r['command_latency_ms_p50']):.1f} ms"
           f"{', hit ' + r['collided_with'] if r.get('collided_with') else ''}")
+    print(f"FOAM demo: picture {png}, summary {run_dir / 'summary.json'}")
+    return 0 if r["outcome"] == "success" else 1
+
+
+def _report_fleet(launcher: Launcher, record: dict) -> int:
+    run_dir = launcher.run_dir
+    assert run_dir is not None
+    import numpy as np
+
+    from sim.plot import plot_trajectories
+    from sim.worlds import build_world
+
+    cfg = launcher.cfg
+    world = build_world(cfg.sim.world, cfg.sim.world_seed)
+    runs = [(np.array(v["trajectory"])[:, 1:3], v["result"]["outcome"] == "success",
+             v["vehicle_id"]) for v in record["vehicles"]]
+    r = record["result"]
+    png = plot_trajectories(world, runs, run_dir / "trajectory.png",
+                            f"{world.name} seed {world.seed}, {len(runs)} vehicles: "
+                            f"{r['outcome']} (failures red)")
+    summary = {"world": world.name, "seed": world.seed, "speed_m_s": cfg.sim.speed_m_s,
+               "planner": launcher.args.planner, **r,
+               "vehicles": [{"vehicle_id": v["vehicle_id"], **v["result"]}
+                            for v in record["vehicles"]],
+               "real_time_factor": record.get("real_time_factor"), "trajectory_png": str(png)}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    for v in record["vehicles"]:
+        vr = v["result"]
+        hit = f", hit {vr['collided_with']}" if vr.get("collided_with") else ""
+        print(f"FOAM demo: {v['vehicle_id']} {vr['outcome'].upper()} in "
+              f"{float(vr['time_s']):.1f} s{hit}")
+    sep = r.get("min_separation_m")
+    print(f"FOAM demo: fleet {r['outcome'].upper()}, {r['vehicles_arrived']} of {len(runs)} "
+          f"at their goals, closest two vehicles came "
+          f"{'–' if sep is None else format(float(sep), '.2f')} m apart")
     print(f"FOAM demo: picture {png}, summary {run_dir / 'summary.json'}")
     return 0 if r["outcome"] == "success" else 1

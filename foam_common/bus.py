@@ -258,6 +258,11 @@ class Bus:
 
         Malformed samples are logged (rate-limited), counted as rejected and dropped.
         """
+        self.subscribe_each(key, cls, lambda _key, msg, t: on_message(msg, t))
+
+    def subscribe_each(self, key: str, cls: type[T],
+                       on_message: Callable[[str, T, int], None]) -> None:
+        """:meth:`subscribe` to a key expression, each sample handed over with its key."""
         def callback(sample: zenoh.Sample) -> None:
             arrived = now_ns()
             try:
@@ -268,7 +273,7 @@ class Bus:
                 return
             self.counters.add("received")
             try:
-                on_message(msg, arrived)
+                on_message(str(sample.key_expr), msg, arrived)
             except Exception:  # a bug in a handler must not kill Zenoh's thread
                 self.counters.add("handler_errors")
                 logging.getLogger(f"foam.{self.service}").exception("handler for %s failed", key)

@@ -19,6 +19,11 @@ def check_vehicle_id(vid: str) -> str:
     return vid
 
 
+def vehicle_ids(count: int, first: str = DEFAULT_VEHICLE_ID) -> list[str]:
+    """A fleet's vehicle ids: ``first`` alone, or uav1 ... uavN."""
+    return [first] if count == 1 else [f"uav{k + 1}" for k in range(count)]
+
+
 @dataclass(frozen=True)
 class Keys:
     """The key space of one vehicle."""
@@ -71,6 +76,15 @@ class Keys:
     def link(self) -> str:
         return f"{self.root}/mavlink/link"
 
+    @property
+    def lockstep_tick(self) -> str:
+        """The sim in lockstep, before each state of this vehicle."""
+        return f"{self.root}/sim/lockstep/tick"
+
+    @property
+    def traffic(self) -> str:
+        return ALL_STATES
+
     # presence and introspection
     def health(self, service: str) -> str:
         return f"{self.root}/health/{service}"
@@ -87,11 +101,18 @@ class Keys:
         return f"{self.root}/status/*"
 
 
+ALL_STATES = "foam/*/state"  # every vehicle's state on the network: a fleet's traffic
+
+
+def vehicle_of(key: str) -> str:
+    """The vehicle id of a vehicle key (``foam/<vid>/...``)."""
+    return key.split("/", 2)[1]
+
+
 class SimKeys:
     """The simulator's own keys (clock, episodes)."""
 
     clock = "foam/sim/clock"
-    lockstep_tick = "foam/sim/lockstep/tick"  # before each state, in lockstep
     episode_control = "foam/sim/episode/control"
     episode_result = "foam/sim/episode/result"
     episode_started = "foam/sim/episode/started"  # an EpisodeControl "reset": which world

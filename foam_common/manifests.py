@@ -107,8 +107,10 @@ MANIFESTS: dict[str, Manifest] = {m.name: m for m in (
                     Topic("lidar_occupancy", "SectorOccupancy", "lidar scan rate"),
                     Topic("state", "VehicleState", STATE_RATE),
                     Topic("goal", "Goal", "once per mission"),
-                    Topic("sim.lockstep_tick", "LockstepTick", "before each state",
-                          "the sim in lockstep publishes it")),
+                    Topic("lockstep_tick", "LockstepTick", "before each state",
+                          "the sim in lockstep publishes it"),
+                    Topic("traffic", "VehicleState", "every other vehicle's state rate",
+                          "planner.traffic, in a fleet")),
         publishes=(Topic("command", "VelocityCommand",
                          "one per decision: each state (planner.decide_on = any: and each "
                          "occupancy), at least 20 Hz while a goal is active"),
@@ -141,7 +143,7 @@ MANIFESTS: dict[str, Manifest] = {m.name: m for m in (
                          "sim.autopilot the bridge publishes it instead"),
                    Topic("goal", "Goal", "once per episode"),
                    Topic("sim.clock", "SimClock", "every control tick"),
-                   Topic("sim.lockstep_tick", "LockstepTick", "every control tick, before "
+                   Topic("lockstep_tick", "LockstepTick", "every control tick, before "
                          "the state", "sim.lockstep"),
                    Topic("sim.episode_started", "EpisodeControl", "once per episode"),
                    Topic("sim.world", "WorldGeometry", "once per episode"),

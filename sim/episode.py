@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -119,6 +120,9 @@ class Episode:
         self.collided_with = ""
         self.collision_position: tuple[float, float, float] | None = None
         self.last_command: VelocityCommand | None = None
+        # a fleet's other vehicles (sim/fleet.py): where they are at a sim time [s]
+        self.peers_at: Callable[[float], list[tuple[float, float, float]]] | None = None
+        self.peer_names: list[str] = []
         self._record()
 
     def _realism(self, config: FoamConfig, rng: np.random.Generator, width: int) -> None:
@@ -245,6 +249,8 @@ class Episode:
                 self.quad.wind = self.wind.step(step_ns / NS_PER_S, self.quad.vel)
             if self.scene.mover_ids:
                 self.scene.move_movers((self.time_ns + k * step_ns) / NS_PER_S)
+            if self.peers_at is not None:
+                self.scene.move_peers(self.peers_at((self.time_ns + k * step_ns) / NS_PER_S))
             self.quad.step()
             if self.lidar_rotates:  # the beams due in this step, from the pose now
                 self.lidar.sweep(self.time_ns + (k + 1) * step_ns, self.quad)
@@ -297,6 +303,9 @@ class Episode:
             k = self.scene.mover_ids[body]
             self.outcome = "mover-collision"
             self.collided_with = f"mover {k} ({self.world.movers[k].kind})"
+        if body in self.scene.peer_ids:  # another vehicle of the fleet
+            self.outcome = "vehicle-collision"
+            self.collided_with = f"vehicle {self.peer_names[self.scene.peer_ids[body]]}"
         self.collision_position = tuple(float(v) for v in self.quad.pos)  # type: ignore
 
     def _record(self) -> None:

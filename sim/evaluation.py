@@ -29,18 +29,21 @@ class Task:
     transport: str = "inproc"
     record: str = ""  # "", "failures" or "all": an MCAP per (failed) episode in record_dir
     record_dir: str = ""
+    vehicles: int = 1
 
     @property
     def key(self) -> str:
-        return f"{self.world}|{self.speed_m_s:g}|{self.planner}|{self.seed}"
+        fleet = f"|x{self.vehicles}" if self.vehicles > 1 else ""
+        return f"{self.world}|{self.speed_m_s:g}|{self.planner}|{self.seed}{fleet}"
 
     @property
     def recording(self) -> Path:
         name = f"{Path(self.world).stem}-{self.speed_m_s:g}-{self.planner}-{self.seed}.mcap"
         return Path(self.record_dir) / name
 
-    def config(self) -> FoamConfig:
-        return load_config(overrides=self.all_overrides(), env={})
+    def config(self, vehicle_id: str | None = None) -> FoamConfig:
+        vid = [f"vehicle_id={vehicle_id}"] if vehicle_id else []
+        return load_config(overrides=[*self.all_overrides(), *vid], env={})
 
     def all_overrides(self) -> list[str]:
         return [*planner_preset(self.planner), *self.overrides, f"sim.world={self.world}",
@@ -60,7 +63,11 @@ class EpisodeError(RuntimeError):
 def run_task(task: Task) -> dict:
     """One episode; a plain dict so it crosses process boundaries and lands in JSON."""
     try:
-        if task.transport == "zenoh":
+        if task.vehicles > 1:
+            if task.transport != "inproc" or task.record:
+                raise ValueError("a fleet is evaluated in-process, without recordings")
+            r, xy, tracks = _run_fleet_inproc(task)
+        elif task.transport == "zenoh":
             r, xy = _run_over_zenoh(task)
         else:
             r, xy = _run_inproc(task)
@@ -75,6 +82,10 @@ def run_task(task: Task) -> dict:
             continue
         out[k] = v if not (isinstance(v, float) and math.isinf(v)) else None
     out["trajectory"] = [[round(x, 2), round(y, 2)] for x, y in xy[::TRAJECTORY_EVERY]]
+    if task.vehicles > 1:
+        out["fleet"] = task.vehicles
+        out["trajectories"] = [[[round(x, 2), round(y, 2)] for x, y in t[::TRAJECTORY_EVERY]]
+                               for t in tracks]
     if task.record:
         keep = task.record == "all" or out["outcome"] != "success"
         if keep and task.recording.exists():
@@ -106,6 +117,28 @@ def _run_inproc(task: Task) -> tuple[dict, list[tuple[float, float]]]:
         ep.close()
         if recording is not None:
             recording.close()
+
+
+def _run_fleet_inproc(task: Task) -> tuple[dict, list, list]:
+    from foam_common.keys import vehicle_ids
+    from sim.fleet import Fleet, fleet_summary
+    from sim.inproc import Pipeline, run_fleet
+    from sim.worlds import build_world
+
+    configs = [task.config(vid) for vid in vehicle_ids(task.vehicles)]
+    camera, lidar = sensors_used(configs[0])
+    fleet = Fleet(build_world(task.world, task.seed), configs, camera=camera, lidar=lidar)
+    try:
+        results = run_fleet(fleet, [Pipeline(c) for c in configs])
+        rows = []
+        for r in results:
+            row = {k: v for k, v in r.__dict__.items() if k not in ("stamp_ns", "seq")}
+            rows.append({k: None if isinstance(v, float) and math.isinf(v) else v
+                         for k, v in row.items()})
+        tracks = [[(s.x_m, s.y_m) for s in ep.trace.samples] for ep in fleet.episodes]
+        return fleet_summary(rows, fleet.min_separation_m), tracks[0], tracks
+    finally:
+        fleet.close()
 
 
 def _run_over_zenoh(task: Task) -> tuple[dict, list[tuple[float, float]]]:

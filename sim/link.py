@@ -27,7 +27,10 @@ log = logging.getLogger("foam.sim")
 class SimLink:
     """Publishers, the answers the services gave (guarded by ``cond``), the controls."""
 
-    def __init__(self, bus: Bus, keys: Keys, lossless: bool, counters: Counters) -> None:
+    def __init__(self, bus: Bus, keys: Keys, lossless: bool, counters: Counters,
+                 episodes: bool = True) -> None:
+        """``episodes``: also the sim's own keys (clock, episodes, controls); a fleet's
+        other vehicles' links have only their vehicle's."""
         self.bus, self.keys, self.counters = bus, keys, counters
         self.answers = a = lockstep_protocol.Answers()
         self.cond = threading.Condition()  # guards the answers; notified on each
@@ -38,21 +41,22 @@ class SimLink:
         self.scan_out = bus.publisher(keys.scan, lossless=lossless)
         self.state_out = bus.publisher(keys.state, lossless=lossless)
         self.goal_out = bus.publisher(keys.goal, lossless=True)  # once per episode
-        self.clock_out = bus.publisher(SimKeys.clock)
-        # once per episode, and whoever runs episodes waits for it: never dropped
-        self.result_out = bus.publisher(SimKeys.episode_result, lossless=True)
-        self.started_out = bus.publisher(SimKeys.episode_started, lossless=True)
-        self.world_out = bus.publisher(SimKeys.world, lossless=True)
-        self.tick_out = bus.publisher(SimKeys.lockstep_tick, lossless=lossless)
+        self.tick_out = bus.publisher(keys.lockstep_tick, lossless=lossless)
+        self.controls: list[m.EpisodeControl] = []
+        if episodes:
+            self.clock_out = bus.publisher(SimKeys.clock)
+            # once per episode, and whoever runs episodes waits for it: never dropped
+            self.result_out = bus.publisher(SimKeys.episode_result, lossless=True)
+            self.started_out = bus.publisher(SimKeys.episode_started, lossless=True)
+            self.world_out = bus.publisher(SimKeys.world, lossless=True)
+            bus.subscribe(SimKeys.episode_control, m.EpisodeControl,
+                          lambda c, t: self.controls.append(c))
         bus.subscribe(keys.camera_occupancy, m.SectorOccupancy,
                       lambda o, t: self.answer(camera_ns=max(a.camera_ns, o.stamp_ns)))
         bus.subscribe(keys.lidar_occupancy, m.SectorOccupancy,
                       lambda o, t: self.answer(lidar_ns=max(a.lidar_ns, o.stamp_ns)))
         bus.subscribe(keys.decision, m.PlannerDecision, lambda d, t: self.answer(decision=d))
         bus.subscribe(keys.command, m.VelocityCommand, lambda c, t: self.answer(command=c))
-        self.controls: list[m.EpisodeControl] = []
-        bus.subscribe(SimKeys.episode_control, m.EpisodeControl,
-                      lambda c, t: self.controls.append(c))
 
         def on_health(sample: zenoh.Sample) -> None:
             name = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -79,11 +83,12 @@ class SimLink:
         with self.cond:
             return self.cond.wait_for(pred, timeout_s)
 
-    def send_goal(self, ep: Episode, started: m.EpisodeControl, stamp_ns: int) -> None:
+    def send_goal(self, ep: Episode, started: m.EpisodeControl | None, stamp_ns: int) -> None:
         """The episode's goal, after saying which episode it is (a recorder draws its
-        world)."""
-        self.started_out.put(started)
-        self.world_out.put(ep.world.geometry(stamp_ns, started.seq))
+        world); a fleet's other vehicles' links send only their goals (``started`` None)."""
+        if started is not None:
+            self.started_out.put(started)
+            self.world_out.put(ep.world.geometry(stamp_ns, started.seq))
         self.goal_out.put(ep.goal())
 
     def sensors(self, ep: Episode) -> tuple[m.Image | None, m.LidarScan | None]:
@@ -147,12 +152,14 @@ class SimLink:
         self.tick_out.put(tick_msg)
 
     def exchange_state(self, ep: Episode, state: m.VehicleState, lockstep: bool,
-                       timeout: float) -> m.VelocityCommand | None:
-        """Publish the state; in lockstep, wait for the planner's answer to it."""
+                       timeout: float, sent: bool = False) -> m.VelocityCommand | None:
+        """Publish the state (unless ``sent`` already: a fleet's states all go out before
+        the sim waits for any); in lockstep, wait for the planner's answer to it."""
         a = self.answers
         t = state.stamp_ns
         for attempt in range(GOAL_RETRIES if ep.tick == 0 else 1):
-            self.state_out.put(state)
+            if attempt or not sent:
+                self.state_out.put(state)
             if not lockstep or "planner" not in a.alive:
                 break
             answered = self.wait(lambda: lockstep_protocol.decision_for(a, t) is not None,

@@ -51,6 +51,12 @@ def aggregate(episodes: Iterable[dict]) -> list[dict]:
             "mover_collisions": sum(e["outcome"] == "mover-collision" for e in eps),
             "timeouts": sum(e["outcome"] == "timeout" for e in eps),
             "lost": sum(e["outcome"] == "lost" for e in eps),
+            "vehicles": eps[0].get("fleet", 1),
+            "vehicle_collisions": sum(e["outcome"] == "vehicle-collision" for e in eps),
+            "vehicles_arrived": sum(e.get("vehicles_arrived", e["outcome"] == "success")
+                                    for e in eps),
+            "min_separation_m": min((e["min_separation_m"] for e in eps
+                                     if e.get("min_separation_m") is not None), default=None),
             "success_rate": len(succ) / n, "ci_low": lo, "ci_high": hi,
             "mean_time_s": mean([e["time_s"] for e in succ]),
             "mean_path_ratio": mean([e["path_ratio"] for e in succ]),
@@ -68,7 +74,10 @@ def markdown_table(cells: Sequence[dict]) -> str:
     head = ("| world | speed [m/s] | planner | episodes | success | 95 % CI | collisions | "
             "mover collisions | timeouts | lost | mean time [s] | speed ratio | "
             "time / oracle | path ratio | mean deviation [m] | min clearance [m] |")
-    rows = [head, "|" + "---|" * 16]
+    fleet = any(c.get("vehicles", 1) > 1 for c in cells)
+    if fleet:  # a fleet's columns: every vehicle arrived counts as a success
+        head += " vehicles | vehicles arrived | vehicle collisions | min separation [m] |"
+    rows = [head, "|" + "---|" * (20 if fleet else 16)]
 
     def f(v: float | None, fmt: str) -> str:
         return "–" if v is None else format(v, fmt)
@@ -82,4 +91,9 @@ def markdown_table(cells: Sequence[dict]) -> str:
                     f"{f(c.get('mean_speed_ratio'), '.2f')} | "
                     f"{f(c.get('mean_oracle_ratio'), '.2f')} | {f(c['mean_path_ratio'], '.2f')} | "
                     f"{f(c['mean_deviation_m'], '.2f')} | {c['min_clearance_m']:.2f} |")
+        if fleet:
+            n = c.get("vehicles", 1)
+            rows[-1] += (f" {n} | {c.get('vehicles_arrived', 0)} of {n * c['episodes']} | "
+                         f"{c.get('vehicle_collisions', 0)} | "
+                         f"{f(c.get('min_separation_m'), '.2f')} |")
     return "\n".join(rows) + "\n"

@@ -70,6 +70,7 @@ class Scene:
         # movers: bodies of their own, moved every physics step (textures from their own
         # generator: a world without movers is drawn as it always was)
         self.mover_ids: dict[int, int] = {}  # body -> index in world.movers
+        self.peer_ids: dict[int, int] = {}  # a fleet's other vehicles (add_peers)
         self._build_movers(np.random.default_rng(world.seed + 11))
         self._cull_centres = np.array([c for _, c, _ in self._cullable]).reshape(-1, 3)
         self._cull_radii = np.array([r for _, _, r in self._cullable])
@@ -262,6 +263,28 @@ class Scene:
             self._finish_visual(body, texture, [0.3, 0.3, 0.4, 1], rng)
             self.mover_ids[body] = k
             self.reflectivity[body] = REFLECTIVITY[texture]
+
+    def add_peers(self, count: int, radius_m: float) -> None:
+        """Bodies for the other vehicles of a fleet, each a flat disc of the vehicle's
+        collision radius: the sensors see them, a touch is a collision; moved to where
+        those vehicles are by :meth:`move_peers`."""
+        cid, rng = self.cid, np.random.default_rng(self.world.seed + 13)
+        v, i, uv, n = cylinder_mesh(radius_m, DRONE_HEIGHT_M, caps=True)
+        obj = write_obj(Path(self._tex_dir.name) / "peer.obj", v, i, uv, n)
+        for k in range(count):
+            col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=radius_m,
+                                          height=DRONE_HEIGHT_M, physicsClientId=cid)
+            vis = pb.createVisualShape(pb.GEOM_MESH, fileName=obj, physicsClientId=cid)
+            body = pb.createMultiBody(0, col, vis, [0.0, 0.0, -100.0], physicsClientId=cid)
+            self._finish_visual(body, "drone", [0.3, 0.3, 0.4, 1], rng)
+            self.peer_ids[body] = k
+            self.reflectivity[body] = REFLECTIVITY["drone"]
+
+    def move_peers(self, positions: list[tuple[float, float, float]]) -> None:
+        """Each peer where its vehicle is (``positions`` in peer order)."""
+        for body, k in self.peer_ids.items():
+            pb.resetBasePositionAndOrientation(body, positions[k], (0, 0, 0, 1),
+                                               physicsClientId=self.cid)
 
     def move_movers(self, t_s: float) -> None:
         """Every mover where it is at ``t_s``."""

@@ -16,12 +16,16 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from foam_common import messages as m
+from foam_common.config import ConfigError
+from foam_common.keys import Keys, vehicle_ids
 from foam_common.runtime import NS_PER_S, now_ns
 from foam_common.service import Service, service_main
 from sim.episode import Episode
+from sim.fleet import Fleet, fleet_summary
 from sim.link import SimLink
 from sim.worlds import build_world
 
@@ -35,8 +39,15 @@ class SimService(Service):
 
     def setup(self) -> None:
         sim = self.cfg.sim
-        self.link = SimLink(self.bus, self.keys, sim.lockstep and sim.autopilot == "none",
-                            self.counters)
+        lossless = sim.lockstep and sim.autopilot == "none"
+        self.vids = vehicle_ids(sim.vehicles, self.cfg.vehicle_id)
+        if sim.vehicles > 1 and sim.autopilot != "none":
+            raise ConfigError("sim.vehicles > 1 flies the command keys (sim.autopilot = none)")
+        self.link = SimLink(self.bus, Keys(self.vids[0]), lossless, self.counters)
+        # a fleet's other vehicles: their own keys on the same session
+        self.links = [self.link] + [SimLink(self.bus, Keys(v), lossless, self.counters,
+                                            episodes=False) for v in self.vids[1:]]
+        self.fleet: Fleet | None = None
         self.loop = None
         if sim.autopilot != "none":
             from sim.mavlink_loop import MavlinkLoop
@@ -59,9 +70,15 @@ class SimService(Service):
             if self.loop is not None:  # the autopilot's clock runs on across episodes
                 self.loop.base_s = self.loop.now_s(self.episode)
                 self.loop.finished_wall = None
-            self.episode.close()
+            self.close_episode()
         world = build_world(world_name, seed)
-        self.episode = Episode(world, self.cfg, speed_m_s=speed)
+        if len(self.vids) > 1:
+            cfgs = [replace(self.cfg, vehicle_id=v,
+                            sim=replace(self.cfg.sim, speed_m_s=speed)) for v in self.vids]
+            self.fleet = Fleet(world, cfgs)
+            self.episode = self.fleet.episodes[0]
+        else:
+            self.episode = Episode(world, self.cfg, speed_m_s=speed)
         self.log.info("episode: world %s seed %d, %.1f m/s, renderer %s", world.name, seed,
                       speed, self.episode.scene.renderer_name)
         self._goal_sent = False
@@ -99,6 +116,9 @@ class SimService(Service):
             if self.loop.tick(ep, self._send_goal, self._clock, self.shutdown):
                 self._finish()
             return
+        if self.fleet is not None:
+            self._tick_fleet(self.fleet)
+            return
         link, lockstep = self.link, self.cfg.sim.lockstep
         if not self._goal_sent:
             link.wait_for_services(first=not self.episodes_done)
@@ -122,6 +142,44 @@ class SimService(Service):
             if ahead > 0:
                 self.shutdown.wait(ahead)
 
+    def _tick_fleet(self, fleet: Fleet) -> None:
+        """One tick of every vehicle still flying: all sensors out, every perception's
+        answer, all states out, every planner's answer; then the fleet's physics."""
+        lockstep, timeout = self.cfg.sim.lockstep, self.cfg.sim.lockstep_timeout_s
+        pairs = list(zip(self.links, fleet.episodes, strict=True))
+        if not self._goal_sent:
+            for k, (link, ep) in enumerate(pairs):
+                link.wait_for_services(first=not self.episodes_done)
+                link.send_goal(ep, self._started if k == 0 else None, now_ns())
+            self._goal_sent = True
+            self.mode.set("flying")
+        flying = [(link, ep) for link, ep in pairs if not ep.outcome]
+        t_wall = time.perf_counter()
+        sent = [(link, ep, *link.sensors(ep)) for link, ep in flying]
+        if lockstep:
+            for link, ep, image, scan in sent:
+                link.await_perception(ep, image, scan, timeout)
+        states = [(link, ep, ep.state()) for link, ep in flying]
+        for link, _, state in states:
+            link.state_out.put(state)
+        for link, ep, state in states:
+            command = link.exchange_state(ep, state, lockstep, timeout, sent=True)
+            ep.apply(command, (time.perf_counter() - t_wall) * 1e3 if command else None)
+        over = fleet.advance()
+        self._clock(self.episode)
+        if over:
+            self._finish()
+        elif not lockstep:
+            ahead = self.episode.time_ns / NS_PER_S - (time.monotonic() - self._wall0)
+            if ahead > 0:
+                self.shutdown.wait(ahead)
+
+    def close_episode(self) -> None:
+        if self.fleet is not None:
+            self.fleet.close()
+        elif self.episode is not None:
+            self.episode.close()
+
     def _clock(self, ep: Episode) -> None:
         wall0 = self.loop.wall0 if self.loop is not None else self._wall0
         self.link.clock_out.put(m.SimClock(ep.time_ns, ep.tick, ep.tick,
@@ -130,6 +188,9 @@ class SimService(Service):
     def _finish(self) -> None:
         ep = self.episode
         assert ep is not None
+        if self.fleet is not None:
+            self._finish_fleet(self.fleet)
+            return
         result = ep.result()
         self.link.result_out.put(result)
         if self.loop is not None:
@@ -154,12 +215,43 @@ class SimService(Service):
             self.exit_code = 0 if result.outcome == "success" else 1
             self.shutdown.set()
 
+    def _finish_fleet(self, fleet: Fleet) -> None:
+        """Each vehicle's result on the result key, in vehicle order, then the fleet's."""
+        results = fleet.results()
+        for r in results:
+            self.link.result_out.put(r)
+        self.episodes_done += 1
+        for vid, r in zip(self.vids, results, strict=True):
+            self.log.info("episode over for %s: %s in %.1f s (min clearance %.2f m)%s", vid,
+                          r.outcome, r.time_s, r.min_clearance_m,
+                          f", hit {r.collided_with}" if r.collided_with else "")
+        rows = [dict(r.__dict__) for r in results]
+        summary = fleet_summary(rows, fleet.min_separation_m)
+        self.mode.set(summary["outcome"])
+        out = getattr(self.args, "result_json", None) if self.args else None
+        if out:
+            record = {"result": {k: v for k, v in summary.items() if k != "vehicles"},
+                      "vehicles": [{"vehicle_id": vid, "result": row, "trajectory": [
+                          [s.t_s, s.x_m, s.y_m, s.z_m, s.speed_m_s, s.yaw_rad]
+                          for s in ep.trace.samples]}
+                          for vid, row, ep in zip(self.vids, rows, fleet.episodes,
+                                                  strict=True)],
+                      "world": fleet.episodes[0].world.name,
+                      "world_seed": fleet.episodes[0].world.seed,
+                      "real_time_factor": _rtf(self.episode.time_ns, self._wall0)}
+            record["trajectory"] = record["vehicles"][0]["trajectory"]
+            Path(out).parent.mkdir(parents=True, exist_ok=True)
+            Path(out).write_text(json.dumps(record, default=str))
+        if self.exit_after and self.episodes_done >= self.max_episodes:
+            self.exit_code = 0 if summary["outcome"] == "success" else 1
+            self.shutdown.set()
+
     def close(self) -> None:
         if self.loop is not None:
             self.loop.close()
-        self.link.close()
-        if self.episode is not None:
-            self.episode.close()
+        for link in self.links:
+            link.close()
+        self.close_episode()
 
     def run(self) -> int:
         self.exit_code = 0
@@ -173,9 +265,12 @@ def _rtf(sim_ns: int, wall0: float) -> float:
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--world", help="pole | forest | forest-dense | bugtrap | town | FILE")
+    p.add_argument("--world", help="pole | forest | forest-dense | bugtrap | town | crossing "
+                   "| FILE")
     p.add_argument("--seed", type=int, help="world seed")
     p.add_argument("--speed", type=float, help="mission speed [m/s]")
+    p.add_argument("--vehicles", type=int, help="a fleet: uav1 ... uavN, each its own goal "
+                   "(world crossing)")
     p.add_argument("--realtime", action="store_true", help="pace to the wall clock")
     p.add_argument("--exit-after", action="store_true",
                    help="exit after the episode(s): status 0 on success")
@@ -190,6 +285,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 
 FLAGS = (("world", "sim.world"), ("seed", "sim.world_seed"), ("speed", "sim.speed_m_s"),
+         ("vehicles", "sim.vehicles"),
          ("realtime", "sim.lockstep=false"), ("autopilot", "sim.lockstep=false"),
          ("autopilot", "sim.autopilot"), ("mavlink", "sim.mavlink"),
          ("start_landed", "sim.start_landed"))

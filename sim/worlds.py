@@ -12,6 +12,8 @@ The geometry is sim/geometry.py. Built-in worlds:
   crossing it at flight height, moving whether or not the vehicle is in their way.
 - ``bugtrap``: a U-shaped wall open away from the goal, with the start inside it.
 - ``town``: box buildings along streets, the goal across town.
+- ``crossing``: a round forest with places for a fleet on its edge, each vehicle's goal
+  across the middle from its start, where they all meet (:func:`place_vehicles`).
 - a file: TOML or JSON (see ``sim/worlds/example.toml``).
 """
 
@@ -215,6 +217,59 @@ def town(seed: int = 0) -> World:
                  goal_xy_m=goal, boxes=tuple(boxes), bounds_m=(-6.0, -30.0, 56.0, 30.0))
 
 
+CROSSING_RADIUS_M = 20.0  # the ring the fleet starts on: a 40 m course, as in the forest
+FLEET_MAX = 8
+
+
+def crossing(seed: int = 0) -> World:
+    """A round forest (the forest's 5 m grid jittered by +-2.5 m) inside and around a ring
+    of radius 20 m kept clear for 3 m either side: the fleet starts on the ring, evenly
+    spaced, each vehicle's goal across the middle from its start, so that they all meet
+    there. One vehicle flies the first place."""
+    rng = np.random.default_rng(seed)
+    ring, grid, jitter = CROSSING_RADIUS_M, 5.0, 2.5
+    reach = ring + 8.0
+    trees = []
+    for gx in np.arange(-reach, reach + 1e-9, grid):
+        for gy in np.arange(-reach, reach + 1e-9, grid):
+            x = float(gx + rng.uniform(-jitter, jitter))
+            y = float(gy + rng.uniform(-jitter, jitter))
+            r = float(rng.uniform(0.15, 0.4))
+            if abs(math.hypot(x, y) - ring) < CLEAR_ZONE_M + r or math.hypot(x, y) > reach:
+                continue
+            trees.append(Cylinder(x, y, r, TRUNK_HEIGHT_M, "bark"))
+    phase = float(rng.uniform(-math.pi, math.pi))
+    # each place's heading at the start: toward its goal within +-30 deg, as in the forest
+    yaws = tuple(float(v) for v in rng.uniform(-math.pi / 6, math.pi / 6, FLEET_MAX))
+    start = (ring * math.cos(phase), ring * math.sin(phase))
+    return World(name="crossing", seed=seed, start_xy_m=start,
+                 start_yaw_rad=phase + math.pi + yaws[0], goal_xy_m=(-start[0], -start[1]),
+                 cylinders=tuple(trees), bounds_m=(-reach, -reach, reach, reach),
+                 extra={"ring_m": ring, "phase_rad": phase, "yaw_offsets_rad": yaws})
+
+
+def place_vehicles(world: World, count: int) -> list[World]:
+    """The world as each of ``count`` vehicles flies it (its start, heading and goal): on
+    ``crossing``, evenly round the ring, each goal across the middle; any other world
+    has a place for one."""
+    if count == 1:
+        return [world]
+    if "ring_m" not in world.extra:
+        raise ValueError(f"world {world.name!r} has a place for one vehicle; a fleet "
+                         f"flies crossing")
+    if not 1 <= count <= FLEET_MAX:
+        raise ValueError(f"{count} vehicles: crossing has places for 1 to {FLEET_MAX}")
+    ring, phase = world.extra["ring_m"], world.extra["phase_rad"]
+    out = []
+    for k in range(count):
+        a = phase + 2 * math.pi * k / count
+        start = (ring * math.cos(a), ring * math.sin(a))
+        out.append(dataclasses.replace(
+            world, start_xy_m=start, goal_xy_m=(-start[0], -start[1]),
+            start_yaw_rad=a + math.pi + world.extra["yaw_offsets_rad"][k]))
+    return out
+
+
 BUILDERS = {
     "pole": pole,
     "forest": forest,
@@ -224,6 +279,7 @@ BUILDERS = {
     "glass": glass,
     "bugtrap": bugtrap,
     "town": town,
+    "crossing": crossing,
 }
 
 

@@ -53,6 +53,9 @@ class PlannerConfig:
                                     modes=("foam",))
     escape: bool = opt(True, "escape traps: no progress for 4 s steers along a wavefront "
                        "to the goal", modes=("foam",))
+    traffic: bool = opt(True, "fly around the other vehicles on the network where their own "
+                        "states (foam/<vid>/state) say they are and go, as around a mover; "
+                        "off: only what the lidar sees of them", modes=("foam",))
     vehicle_radius_m: float = opt(0.3, "collision radius of the vehicle", lo=0.0, hi=5.0,
                                   modes=("foam", "oracle"))
     safety_margin_m: float = opt(0.25, "kept free beyond the radius along every trajectory, "

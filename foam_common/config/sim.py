@@ -9,8 +9,12 @@ from foam_common.config.base import REALISMS, opt
 
 @dataclass(frozen=True)
 class SimConfig:
-    world: str = opt("forest", "pole | forest | forest-dense | bugtrap | town | path to a file")
+    world: str = opt("forest", "pole | forest | forest-dense | bugtrap | town | crossing | "
+                     "path to a file")
     world_seed: int = opt(0, "seed of the world and the sensor noise", lo=0, hi=2**31)
+    vehicles: int = opt(1, "vehicles in the world, uav1 ... uavN when more than one, each "
+                        "flying its own goal (a fleet needs a world with a place for each: "
+                        "crossing)", lo=1, hi=8)
     physics_hz: int = opt(240, "physics rate (a multiple of control_hz)", lo=60, hi=2000)
     control_hz: int = opt(30, "control / state rate", lo=1, hi=500)
     camera_hz: float = opt(30.0, "camera rate", lo=1.0, hi=240.0)

@@ -106,6 +106,11 @@ class PlannerCore:
         self._failsafe_sent = False
         self._forget_memory()
 
+    def note_traffic(self, vid: str, state: VehicleState) -> None:
+        """Another vehicle's state (``planner.traffic``): foam flies around it."""
+        if self.cfg.traffic and self.cfg.mode == "foam":
+            self.window.note_traffic(vid, state)
+
     def set_world(self, world: WorldGeometry) -> None:
         """The sim's world, which only the oracle reads."""
         self.world = world

@@ -43,6 +43,7 @@ SMOOTHING = 0.5  # of the velocity's estimate, per update
 CONFIRM_UPDATES = 2  # updates at which it was seen to have moved
 MOVING_M_S = 0.5
 FORGET_S = 0.6
+TRAFFIC_TIMEOUT_S = 0.5  # another vehicle's own state older than this is not flown around
 
 
 @dataclass
@@ -53,14 +54,15 @@ class Track:
     stamp_ns: int
     updates: int = 1
     moved: int = 0  # updates at which its segment had moved
+    known: bool = False  # another vehicle of the fleet, where its own state says it is
 
     def at(self, t_ns: int) -> np.ndarray:
         return self.position_xy + self.velocity_xy * ((t_ns - self.stamp_ns) / 1e9)
 
     @property
     def moving(self) -> bool:
-        return self.moved >= CONFIRM_UPDATES and \
-            float(np.hypot(*self.velocity_xy)) >= MOVING_M_S
+        return self.known or (self.moved >= CONFIRM_UPDATES and
+                              float(np.hypot(*self.velocity_xy)) >= MOVING_M_S)
 
 
 def segments(points_xy: np.ndarray) -> list[np.ndarray]:
@@ -76,14 +78,29 @@ def segments(points_xy: np.ndarray) -> list[np.ndarray]:
 
 
 class Movers:
-    """The tracks of what moves, from the lidar's scans."""
+    """The tracks of what moves, from the lidar's scans, and the fleet's other vehicles
+    from their own states (traffic: a 2-D lidar pitched forward at speed misses a flat
+    drone a few metres ahead, the vehicle's own estimate does not)."""
 
     def __init__(self) -> None:
         self.tracks: list[Track] = []
+        self.traffic: dict[str, Track] = {}
+
+    def note_traffic(self, vid: str, xy: np.ndarray, velocity_xy: np.ndarray,
+                     radius_m: float, stamp_ns: int) -> None:
+        """Vehicle ``vid`` at ``xy`` (the memory's frame) with its velocity at ``stamp_ns``."""
+        self.traffic[vid] = Track(np.asarray(xy, float), np.asarray(velocity_xy, float),
+                                  radius_m, stamp_ns, known=True)
+        self._forget_traffic(stamp_ns)
+
+    def _forget_traffic(self, now_ns: int) -> None:
+        self.traffic = {v: t for v, t in self.traffic.items()
+                        if now_ns - t.stamp_ns <= TRAFFIC_TIMEOUT_S * 1e9}
 
     def update(self, scan: Profile, older: list[Profile]) -> None:
         """A new lidar scan (placed in the memory's frame) and the older ones."""
         self.tracks = [t for t in self.tracks if scan.stamp_ns - t.stamp_ns <= FORGET_S * 1e9]
+        self._forget_traffic(scan.stamp_ns)
         base = [p for p in older if scan.stamp_ns - p.stamp_ns >= COMPARE_AFTER_S * 1e9 and
                 np.hypot(*(p.origin_xy - scan.origin_xy)) <= COMPARE_WITHIN_M]
         taken: set[int] = set()
@@ -130,7 +147,7 @@ class Movers:
 
     @property
     def moving(self) -> list[Track]:
-        return [t for t in self.tracks if t.moving]
+        return [t for t in self.tracks if t.moving] + list(self.traffic.values())
 
     def clearance(self, traj: np.ndarray, times_ns: np.ndarray) -> np.ndarray:
         """Per trajectory (C, K, 2) sampled at ``times_ns`` (C, K): the least distance to

@@ -15,7 +15,7 @@ import time
 
 from foam_common import messages as m
 from foam_common.bus import Latest
-from foam_common.keys import SimKeys
+from foam_common.keys import SimKeys, vehicle_of
 from foam_common.runtime import NS_PER_S, Transitions
 from foam_common.service import Service, service_main
 from services.planner.core import PlannerCore
@@ -40,8 +40,13 @@ class PlannerService(Service):
         self.state: Latest[m.VehicleState] = self.bus.latest(self.keys.state, m.VehicleState,
                                                              self.wake)
         self.goals: Latest[m.Goal] = self.bus.latest(self.keys.goal, m.Goal)
+        # the other vehicles' states (planner.traffic), taken in the decision's thread
+        self.traffic: dict[str, m.VehicleState] = {}
+        self._traffic_lock = threading.Lock()
+        if c.planner.traffic and c.planner.mode == "foam":
+            self.bus.subscribe_each(self.keys.traffic, m.VehicleState, self._on_traffic)
         # the sim in lockstep names the occupancies each state's decision must see
-        self.lockstep: Latest[m.LockstepTick] = self.bus.latest(SimKeys.lockstep_tick,
+        self.lockstep: Latest[m.LockstepTick] = self.bus.latest(self.keys.lockstep_tick,
                                                                 m.LockstepTick)
         # the oracle reads the sim's world instead of the sensors
         self.world: Latest[m.WorldGeometry] | None = self.bus.latest(
@@ -54,6 +59,18 @@ class PlannerService(Service):
         self._occupancy_versions = (0, 0)
         self._goal_version = 0
         self.mode.set("idle")
+
+    def _on_traffic(self, key: str, state: m.VehicleState, _t: int) -> None:
+        vid = vehicle_of(key)
+        if vid != self.keys.vid:
+            with self._traffic_lock:
+                self.traffic[vid] = state
+
+    def _take_traffic(self) -> None:
+        with self._traffic_lock:
+            traffic, self.traffic = self.traffic, {}
+        for vid, state in traffic.items():
+            self.core.note_traffic(vid, state)
 
     def tick(self) -> None:
         self.wake.wait(WATCHDOG_S)
@@ -91,6 +108,7 @@ class PlannerService(Service):
             now = state.stamp_ns + waited_ns  # the state is stale by now: failsafe
         else:
             return
+        self._take_traffic()
         out = self.core.step(now, state, camera, lidar)
         d = out.decision
         self.mode.set(d.mode, d.reason)

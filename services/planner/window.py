@@ -153,6 +153,12 @@ class DynamicWindow:
     def note_state(self, state: VehicleState) -> None:
         self.memory.poses.note(state)
 
+    def note_traffic(self, vid: str, state: VehicleState) -> None:
+        """Another vehicle's own state: flown around as a mover of this airframe's radius."""
+        self.memory.movers.note_traffic(vid, self.memory.poses.to_memory(
+            state.position_enu_m[:2]), np.array(state.velocity_enu_m_s[:2]), self.radius,
+            state.stamp_ns)
+
     def plan(self, now_ns: int, state: VehicleState, profiles: Sequence[SectorOccupancy],
              p_fused: np.ndarray, blind: np.ndarray, cruise_m_s: float, cap_m_s: float,
              desired_rad: float, goal_xy: np.ndarray, dist_m: float) -> Choice:

@@ -27,12 +27,15 @@ class Procs:
                     "PYTHONUNBUFFERED": "1"})
         return env
 
-    def start(self, name: str, *extra: str) -> subprocess.Popen:
+    def start(self, name: str, *extra: str, vehicle_id: str | None = None) -> subprocess.Popen:
+        """``name`` (a service), for ``vehicle_id`` when given: then known as name-vid."""
         sets = [a for o in self.overrides for a in ("--set", o)]
-        log = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115
-        p = subprocess.Popen([*console_script(name), *sets, *extra], env=self.env(), stdout=log,
+        label = f"{name}-{vehicle_id}" if vehicle_id else name
+        env = self.env() | ({"FOAM_VEHICLE_ID": vehicle_id} if vehicle_id else {})
+        log = open(self.log_dir / f"{label}.log", "ab")  # noqa: SIM115
+        p = subprocess.Popen([*console_script(name), *sets, *extra], env=env, stdout=log,
                              stderr=subprocess.STDOUT)
-        self.procs[name] = p
+        self.procs[label] = p
         return p
 
     def stop(self, name: str, sig: int = signal.SIGTERM) -> int:
