@@ -44,7 +44,6 @@ CONFIRM_UPDATES = 2  # updates at which it was seen to have moved
 MOVING_M_S = 0.5
 FORGET_S = 0.6
 TRAFFIC_TIMEOUT_S = 0.5  # another vehicle's own state older than this is not flown around
-KEEP_RIGHT_M = 0.5  # another vehicle is kept clear of as if this much to the left of it
 
 
 @dataclass
@@ -150,22 +149,13 @@ class Movers:
     def moving(self) -> list[Track]:
         return [t for t in self.tracks if t.moving] + list(self.traffic.values())
 
-    def clearance(self, traj: np.ndarray, times_ns: np.ndarray, from_xy: np.ndarray
-                  ) -> np.ndarray:
+    def clearance(self, traj: np.ndarray, times_ns: np.ndarray) -> np.ndarray:
         """Per trajectory (C, K, 2) sampled at ``times_ns`` (C, K): the least distance to
-        the surface of any mover where it will be then (+inf with none). Another vehicle
-        counts ``KEEP_RIGHT_M`` to the left of where it will be, seen from ``from_xy``: two
-        vehicles that meet both keep right, as ships do, rather than each dodging to the
-        side the other dodges to."""
+        the surface of any mover where it will be then (+inf with none)."""
         out = np.full(traj.shape[0], np.inf)
         for t in self.moving:
             ahead_s = (times_ns - t.stamp_ns) / 1e9  # (C, K)
             at = t.position_xy + t.velocity_xy * ahead_s[..., None]  # (C, K, 2)
-            if t.known:
-                d = t.position_xy - from_xy
-                n = float(np.hypot(*d))
-                if n > 1e-6:
-                    at = at + KEEP_RIGHT_M * np.array([-d[1], d[0]]) / n
             d = np.hypot(*(traj - at).transpose(2, 0, 1)).min(axis=1) - t.radius_m
             out = np.minimum(out, d)
         return out

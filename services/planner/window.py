@@ -283,12 +283,11 @@ class DynamicWindow:
             ok = self._way_out(pos, traj, v_cmd)
         ok[ok] = self._seen(traj[ok])
         if self.memory.movers.moving and ok.any():
-            ok = self._clear_of_movers(now_ns, delay, t_commit, pos, traj, speed2, ok)
+            ok = self._clear_of_movers(now_ns, delay, t_commit, traj, speed2, ok)
         return clear, ok
 
     def _clear_of_movers(self, now_ns: int, delay_s: float, t_commit: np.ndarray,
-                         pos: np.ndarray, traj: np.ndarray, speed2: np.ndarray, ok: np.ndarray
-                         ) -> np.ndarray:
+                         traj: np.ndarray, speed2: np.ndarray, ok: np.ndarray) -> np.ndarray:
         """Of the admissible candidates, those that keep the vehicle's radius plus
         ``MOVER_MARGIN_M`` from every mover where it will be: along the commit, the stop
         (timed as a constant deceleration), and a dwell of ``DWELL_S`` at the stop (a
@@ -304,8 +303,7 @@ class DynamicWindow:
         times = np.concatenate([np.broadcast_to(delay_s + t_commit, (len(idx), n_commit)),
                                 t_brake, t_dwell], axis=1)  # (c, K + D)
         path = np.concatenate([traj[idx], np.repeat(traj[idx, -1:], DWELL_SAMPLES, 1)], 1)
-        clear = self.memory.movers.clearance(path, now_ns + (times * 1e9).astype(np.int64),
-                                             pos)
+        clear = self.memory.movers.clearance(path, now_ns + (times * 1e9).astype(np.int64))
         need = self.radius + MOVER_MARGIN_M
         out = np.zeros_like(ok)
         good = clear >= need
