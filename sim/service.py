@@ -107,7 +107,7 @@ class SimService(Service):
     def tick(self) -> None:
         self._handle_controls()
         ep = self.episode
-        if ep is None or ep.outcome:
+        if ep is None or (self.fleet.over if self.fleet is not None else ep.outcome):
             if self.loop is not None and ep is not None:
                 self.loop.idle(ep)
             self.shutdown.wait(IDLE_WAIT_S)

@@ -4,8 +4,10 @@ each with its own lidar and planner on its own keys."""
 from __future__ import annotations
 
 import json
+import math
 import threading
 
+import numpy as np
 import pytest
 
 from tests.integration.procs import Procs, wait_for
@@ -13,6 +15,7 @@ from tests.integration.procs import Procs, wait_for
 pytestmark = pytest.mark.integration
 
 VIDS = ("uav1", "uav2")
+LIDAR_ONLY = ["planner.w_camera=0", "planner.w_lidar=1"]
 # crossing seed 1: the two vehicles' straight lines meet in the middle of the forest
 SEED = "1"
 
@@ -34,7 +37,7 @@ def fly(procs: Procs, out, *extra: str, during=None) -> dict:
 
 def test_two_vehicles_swap_places_through_the_forest(router_endpoint, tmp_path):
     # GIVEN each vehicle's lidar and planner as processes, on its own vehicle id
-    with Procs(router_endpoint, tmp_path, ["planner.w_camera=0"]) as procs:
+    with Procs(router_endpoint, tmp_path, LIDAR_ONLY) as procs:
         for vid in VIDS:
             for name in ("lidar", "planner"):
                 procs.start(name, vehicle_id=vid)
@@ -55,14 +58,13 @@ def test_two_vehicles_swap_places_through_the_forest(router_endpoint, tmp_path):
 def test_a_vehicle_that_loses_its_planner_holds_and_the_other_flies_on(router_endpoint,
                                                                         tmp_path):
     # GIVEN both vehicles' services, and uav2's planner stopped a few seconds in
-    with Procs(router_endpoint, tmp_path, ["planner.w_camera=0", "sim.t_max_s=20"]) as procs:
+    with Procs(router_endpoint, tmp_path, [*LIDAR_ONLY, "sim.t_max_s=20"]) as procs:
         for vid in VIDS:
             for name in ("lidar", "planner"):
                 procs.start(name, vehicle_id=vid)
 
         def kill_uav2_planner() -> None:
-            wait_for(lambda: "flying" in procs.log("sim") or "services alive" in
-                     procs.log("sim"), 60)
+            wait_for(lambda: "waiting -> flying" in procs.log("sim"), 60)
             wait_for(lambda: False, 3.0)
             procs.stop("planner-uav2")
 
@@ -74,3 +76,93 @@ def test_a_vehicle_that_loses_its_planner_holds_and_the_other_flies_on(router_en
     assert vehicles["uav2"]["result"]["outcome"] == "timeout"
     track = vehicles["uav2"]["trajectory"]
     assert max(abs(row[4]) for row in track[-30:]) < 0.3  # hovering at the end
+
+
+# ---------------------------------------------------------------- the fleet in-process
+
+
+def open_field(ring_m: float = 5.0):
+    """A crossing without trees: what the vehicles meet is each other."""
+    import dataclasses
+
+    from sim.worlds import crossing
+
+    w = crossing(0)
+    return dataclasses.replace(w, cylinders=(), _cache={},
+                               extra={**w.extra, "ring_m": ring_m, "phase_rad": 0.0,
+                                      "yaw_offsets_rad": (0.0,) * 8})
+
+
+def fleet_configs(n: int, preset: str = "foam", *overrides: str):
+    from foam_common.config import load_config, planner_preset
+    from foam_common.keys import vehicle_ids
+
+    return [load_config(overrides=[*planner_preset(preset), *overrides, f"vehicle_id={v}"],
+                        env={}) for v in vehicle_ids(n)]
+
+
+def test_the_crossing_places_each_vehicle_across_the_middle_from_its_goal():
+    from sim.worlds import build_world, place_vehicles
+
+    w = build_world("crossing", 3)
+    places = place_vehicles(w, 3)
+    assert place_vehicles(w, 1) == [w]
+    starts = [p.start_xy_m for p in places]
+    for p in places:  # on the ring, the goal opposite, the trees the same
+        assert abs(math.hypot(*p.start_xy_m) - 20.0) < 1e-9
+        assert p.goal_xy_m == pytest.approx((-p.start_xy_m[0], -p.start_xy_m[1]))
+        assert p.cylinders == w.cylinders
+        assert min(w.clearance_m(*p.start_xy_m), w.clearance_m(*p.goal_xy_m)) > 2.5
+    # evenly spaced: 120 deg apart
+    assert math.dist(starts[0], starts[1]) == pytest.approx(20.0 * math.sqrt(3))
+    with pytest.raises(ValueError, match="place for one vehicle"):
+        place_vehicles(build_world("forest", 0), 2)
+
+
+def test_each_vehicle_is_in_the_others_scans():
+    from sim.fleet import Fleet
+
+    fleet = Fleet(open_field(), fleet_configs(2))
+    try:
+        # two vehicles 10 m apart on a line, nothing else in the world
+        _, scan = fleet.episodes[0].sensors()
+        r = np.asarray(scan.ranges_m)
+        hit = np.isfinite(r) & (r > 0)
+        assert hit.any()
+        bearing = scan.angle_min_rad + scan.angle_increment_rad * np.flatnonzero(hit)
+        yaw = fleet.episodes[0].quad.yaw
+        # ... seen where the other is (along -x from (5, 0)), its near side 9.7 m off
+        assert np.allclose(np.cos(bearing + yaw), -1.0, atol=0.01)
+        assert abs(float(r[hit].min()) - 9.7) < 0.05 and float(r[hit].max()) < 10.0
+    finally:
+        fleet.close()
+
+
+def test_two_vehicles_flying_straight_at_each_other_both_collide():
+    from sim.fleet import Fleet
+    from sim.inproc import Pipeline, run_fleet
+
+    cfgs = fleet_configs(2, "straight")
+    fleet = Fleet(open_field(), cfgs, camera=False, lidar=False)
+    try:
+        results = run_fleet(fleet, [Pipeline(c) for c in cfgs])
+    finally:
+        fleet.close()
+    assert [r.outcome for r in results] == ["vehicle-collision"] * 2
+    assert results[0].collided_with == "vehicle uav2"
+    assert results[1].collided_with == "vehicle uav1"
+    assert abs(results[0].collision_position_enu_m[0]) < 1.0  # they met in the middle
+
+
+def test_two_vehicles_meeting_head_on_pass_each_other():
+    from sim.fleet import Fleet
+    from sim.inproc import Pipeline, run_fleet
+
+    cfgs = fleet_configs(2, "lidar-only")
+    fleet = Fleet(open_field(8.0), cfgs, camera=False)
+    try:
+        results = run_fleet(fleet, [Pipeline(c) for c in cfgs])
+    finally:
+        fleet.close()
+    assert [r.outcome for r in results] == ["success", "success"]
+    assert fleet.min_separation_m > 1.0  # two radii and more

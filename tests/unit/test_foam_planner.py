@@ -511,3 +511,32 @@ def test_a_walker_crossing_the_way_is_followed_and_flown_around_where_it_will_be
     at = np.array([math.cos(course), math.sin(course)]) * speed * t_meet
     walker_then = np.array([6.0, -3.0 + 1.5 * 0.5 + 1.5 * t_meet])
     assert float(np.hypot(*(at - walker_then))) > 0.6 or speed < 5.0
+
+
+def test_another_vehicle_is_kept_clear_of_where_it_will_be():
+    from services.planner.movers import Movers
+
+    movers = Movers()
+    # another vehicle 10 m ahead along +x, coming at 4 m/s: a mover at once, even slow
+    movers.note_traffic("uav2", np.array([10.0, 0.0]), np.array([-4.0, 0.0]), 0.3, 0)
+    assert [t.known for t in movers.moving] == [True]
+    times = np.array([[1.0e9, 2.0e9]])
+    # where it will be in 1 s and 2 s: x = 6, then 2
+    there = movers.clearance(np.array([[[6.0, 0.5], [2.0, 0.5]]]), times)
+    aside = movers.clearance(np.array([[[6.0, 2.0], [2.0, 2.0]]]), times)
+    assert there[0] == pytest.approx(0.5 - 0.3) and aside[0] == pytest.approx(2.0 - 0.3)
+    # a state older than the timeout is forgotten
+    movers.note_traffic("uav3", np.array([0.0, 5.0]), np.zeros(2), 0.3, int(0.6e9))
+    assert list(movers.traffic) == ["uav3"]
+
+
+def test_traffic_off_ignores_other_vehicles():
+    cfg = load_config(overrides=["planner.traffic=false"], env={})
+    p = PlannerCore(cfg.planner, M, FOV)
+    p.note_traffic("uav2", VehicleState(0, 0, (5.0, 0.0, 2.0), (0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
+                                        0.0, True, "OFFBOARD"))
+    assert not p.window.memory.movers.traffic
+    on = PlannerCore(load_config(env={}).planner, M, FOV)
+    on.note_traffic("uav2", VehicleState(0, 0, (5.0, 0.0, 2.0), (0.0, 0.0, 0.0), 0.0, 0.0,
+                                         0.0, 0.0, True, "OFFBOARD"))
+    assert list(on.window.memory.movers.traffic) == ["uav2"]
