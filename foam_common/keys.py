@@ -104,6 +104,15 @@ class Keys:
 ALL_STATES = "foam/*/state"  # every vehicle's state on the network: a fleet's traffic
 
 
+def gives_way(vid: str, to: str) -> bool:
+    """Right of way in a fleet: a vehicle gives way to those whose ids come before its own
+    (uav2 to uav1, uav10 after uav9), and the first flies on; two that both dodged each
+    other kept dodging into each other's new way."""
+    def order(v: str) -> tuple:
+        return tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", v))
+    return order(to) < order(vid)
+
+
 def vehicle_of(key: str) -> str:
     """The vehicle id of a vehicle key (``foam/<vid>/...``)."""
     return key.split("/", 2)[1]

@@ -14,7 +14,7 @@ from typing import Any
 
 from foam_common.config import FoamConfig
 from foam_common.frames import STATES_HELD, StepFilter
-from foam_common.keys import Keys, SimKeys
+from foam_common.keys import Keys, SimKeys, gives_way
 from foam_common.messages import EpisodeControl, EpisodeResult, SectorOccupancy
 from services.camera.core import CameraCore, perceive_image
 from services.lidar.core import LidarCore, perceive_scan
@@ -109,7 +109,7 @@ def run_fleet(fleet: Fleet, pipelines: list[Pipeline]) -> list[EpisodeResult]:
         for p, ep in zip(pipelines, fleet.episodes, strict=True):
             if not ep.outcome:
                 for vid, s in states:
-                    if vid != p.keys.vid:
+                    if gives_way(p.keys.vid, vid):
                         p.planner.note_traffic(vid, s)
                 p.decide(ep)
         if fleet.advance():

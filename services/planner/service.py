@@ -15,7 +15,7 @@ import time
 
 from foam_common import messages as m
 from foam_common.bus import Latest
-from foam_common.keys import SimKeys, vehicle_of
+from foam_common.keys import SimKeys, gives_way, vehicle_of
 from foam_common.runtime import NS_PER_S, Transitions
 from foam_common.service import Service, service_main
 from services.planner.core import PlannerCore
@@ -62,7 +62,7 @@ class PlannerService(Service):
 
     def _on_traffic(self, key: str, state: m.VehicleState, _t: int) -> None:
         vid = vehicle_of(key)
-        if vid != self.keys.vid:
+        if gives_way(self.keys.vid, vid):
             with self._traffic_lock:
                 self.traffic[vid] = state
 
