@@ -192,6 +192,50 @@ def key_matches(pattern: str, key: str) -> bool:
     return match(pattern.split("/"), key.split("/"))
 
 
+FLEET_GROUND_SERVICES = ("camera", "lidar")  # what a ground station serves every vehicle
+FLEET_OBSERVE = ("declare_subscriber", "query", "declare_queryable", "reply",
+                 "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
+
+
+def fleet_user(vid: str, service: str) -> str:
+    """The Zenoh user a vehicle's service logs in as: ``uav2-planner``."""
+    return f"{vid}-{service}"
+
+
+def fleet_access_control(vids: list[str]) -> dict:
+    """The access control of a fleet's router (``access_control`` of its JSON5): each
+    vehicle's onboard services as their own users, each let put only on what its manifest
+    publishes for that vehicle; ``ground`` (perception off-board) what the camera and
+    lidar publish, for every vehicle; ``sim`` what the sim publishes, for every vehicle;
+    ``operator`` goals and episodes; everyone may subscribe, query and announce itself."""
+    rules = [{"id": "deliver", "permission": "allow", "flows": ["egress"],
+              "messages": ["put", "delete", *FLEET_OBSERVE], "key_exprs": ["foam/**"]},
+             {"id": "observe", "permission": "allow", "flows": ["ingress"],
+              "messages": list(FLEET_OBSERVE), "key_exprs": ["foam/**"]}]
+    subjects: list[dict] = []
+    policies: list[dict] = []
+
+    def grant(user: str, keys: set[str]) -> None:
+        rules.append({"id": f"put-{user}", "permission": "allow", "flows": ["ingress"],
+                      "messages": ["put"], "key_exprs": sorted(keys)})
+        subjects.append({"id": user, "usernames": [user]})
+        policies.append({"rules": [f"put-{user}"], "subjects": [user]})
+
+    onboard = [mf for mf in MANIFESTS.values() if mf.onboard and mf.publishes]
+    for vid in vids:
+        for mf in onboard:
+            grant(fleet_user(vid, mf.name), mf.key_exprs(Keys(vid), "publishes"))
+    grant("ground", {k for vid in vids for name in FLEET_GROUND_SERVICES  # their outputs
+                     for k in MANIFESTS[name].key_exprs(Keys(vid), "publishes", False)})
+    grant("sim", {k for vid in vids for k in MANIFESTS["sim"].key_exprs(Keys(vid), "publishes")})
+    grant("operator", {*(Keys(vid).goal for vid in vids), "foam/sim/**"})
+    everyone = [u for s in subjects for u in s["usernames"]] + ["record"]
+    subjects.append({"id": "everyone", "usernames": everyone})
+    policies.insert(0, {"rules": ["deliver", "observe"], "subjects": ["everyone"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
 def markdown() -> str:
     """docs/services.md."""
     keys = Keys()

@@ -15,6 +15,12 @@ writes, under ``--out``:
 - ``users.txt``: the router's user/password dictionary (``user:password`` lines), and
   ``passwords/<user>``: one file per user for ``zenoh.password_file``.
 
+With ``--vehicles uav1,uav2,...`` (a fleet on one network) the users are each vehicle's
+own (``uav1-camera`` ... ``uav2-mavlink``, plus ``ground``, ``sim``, ``operator`` and
+``record``), and ``fleet-router.json5`` is the router's configuration with the fleet's
+access control, generated from the service manifests: a vehicle's service may put only on
+its own vehicle's keys, the ground station only the perception it serves.
+
 Existing files are kept (``--force`` replaces them), so re-running adds what is missing.
 Private keys and password files are written mode 0600. See docs/security.md.
 """
@@ -135,6 +141,42 @@ def make(out: Path, router_names: list[str], router_ips: list[str], client_hosts
     return written
 
 
+def fleet_access(vehicles: str) -> dict:
+    """The fleet's access control, from the service manifests (the foam package)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run from the repository
+    try:
+        from foam_common.keys import check_vehicle_id
+        from foam_common.manifests import fleet_access_control
+    except ImportError:
+        raise SystemExit("--vehicles needs the foam package (pip install foam)") from None
+    vids = [v.strip() for v in vehicles.split(",") if v.strip()]
+    try:
+        vids = [check_vehicle_id(v) for v in vids]
+    except ValueError as exc:
+        raise SystemExit(f"--vehicles: {exc}") from None
+    if not vids or len(set(vids)) != len(vids):
+        raise SystemExit(f"--vehicles {vehicles!r}: distinct vehicle ids, comma-separated")
+    return fleet_access_control(vids)
+
+
+def write_fleet_router(out: Path, access_control: dict) -> Path:
+    """The fleet's router configuration (JSON, which JSON5 reads), pointing at ``out``."""
+    import json
+
+    out = out.resolve()
+    conf = {"mode": "router", "listen": {"endpoints": ["tls/0.0.0.0:7447"]},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            "transport": {"link": {"tls": {
+                "root_ca_certificate": str(out / "certs/ca.pem"),
+                "listen_certificate": str(out / "certs/router.pem"),
+                "listen_private_key": str(out / "certs/router.key"), "enable_mtls": True}},
+                "auth": {"usrpwd": {"dictionary_file": str(out / "users.txt")}}},
+            "access_control": access_control}
+    path = out / "fleet-router.json5"
+    _write(path, json.dumps(conf, indent=1).encode(), False, True)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True, type=Path, help="e.g. /etc/foam/zenoh")
@@ -146,6 +188,8 @@ def main(argv: list[str] | None = None) -> int:
                    help=f"a client machine (repeatable; default {', '.join(CLIENT_HOSTS)})")
     p.add_argument("--user", action="append", default=None,
                    help=f"a Zenoh user (repeatable; default {', '.join(USERS)})")
+    p.add_argument("--vehicles", help="a fleet: comma-separated vehicle ids (uav1,uav2): "
+                   "per-vehicle users and fleet-router.json5")
     p.add_argument("--days", type=int, default=825, help="certificate validity")
     p.add_argument("--force", action="store_true", help="replace existing files")
     args = p.parse_args(argv)
@@ -154,9 +198,16 @@ def main(argv: list[str] | None = None) -> int:
             ipaddress.ip_address(ip)
     except ValueError as e:
         raise SystemExit(f"--router-ip: {e}") from None
+    users = args.user or list(USERS)
+    fleet = None
+    if args.vehicles:
+        fleet = fleet_access(args.vehicles)
+        users = args.user or [u for s in fleet["subjects"] if s["id"] == "everyone"
+                              for u in s["usernames"]]
     written = make(args.out, args.router_name, args.router_ip,
-                   args.client_host or list(CLIENT_HOSTS), args.user or list(USERS),
-                   args.days, args.force)
+                   args.client_host or list(CLIENT_HOSTS), users, args.days, args.force)
+    if fleet is not None:
+        written.append(write_fleet_router(args.out, fleet))
     for path in written:
         print(path)
     return 0

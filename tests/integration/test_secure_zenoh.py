@@ -177,3 +177,95 @@ def test_a_client_without_a_certificate_cannot_connect(secured):
         f"conf.insert_json5('transport/auth/usrpwd/password', "
         f"json.dumps(open({str(root / 'passwords/planner')!r}).read()))\n")
     assert "REFUSED" in out or "OPENED 0" in out, out
+
+
+# ---------------------------------------------------------------- a fleet's credentials
+
+
+@pytest.fixture(scope="module")
+def fleet_secured(tmp_path_factory) -> dict:
+    """Two vehicles' users and the fleet router's access control, made by the shipped
+    script from the manifests, the router running it."""
+    root = tmp_path_factory.mktemp("fleet")
+    subprocess.run([sys.executable, str(REPO / "deploy" / "zenoh" / "make_certs.py"),
+                    "--out", str(root), "--vehicles", "uav1,uav2"], check=True,
+                   capture_output=True)
+    port = free_port()
+    conf = (root / "fleet-router.json5").read_text()
+    (root / "fleet-router.json5").write_text(conf.replace("tls/0.0.0.0:7447",
+                                                          f"tls/127.0.0.1:{port}"))
+    client = (SECURE / "client.json5").read_text().replace("/etc/foam/zenoh", str(root))
+    (root / "client.json5").write_text(client.replace("tls/localhost:7447",
+                                                      f"tls/localhost:{port}"))
+    exe = Path(sys.executable).parent / "foam-router"
+    log = open(root / "router.log", "wb")  # noqa: SIM115
+    router = subprocess.Popen([str(exe), "--zenoh-config", str(root / "fleet-router.json5")],
+                              stdout=log, stderr=subprocess.STDOUT)
+    time.sleep(1.5)
+    assert router.poll() is None, (root / "router.log").read_text()
+    yield {"root": root, "port": port}
+    router.terminate()
+    router.wait(10)
+    log.close()
+
+
+def fleet_login(secured: dict, user: str, vid: str) -> Bus:
+    root = secured["root"]
+    cfg = load_config(overrides=[
+        f"zenoh.config_file={root / 'client.json5'}", f"vehicle_id={vid}",
+        f"zenoh.username={user}", f"zenoh.password_file={root / 'passwords' / user}"], env={})
+    return Bus.open(cfg, user)
+
+
+def test_a_vehicle_cannot_command_another_and_the_other_flies_on(fleet_secured):
+    bridge1 = fleet_login(fleet_secured, "uav1-mavlink", "uav1")
+    planner1 = fleet_login(fleet_secured, "uav1-planner", "uav1")
+    planner2 = fleet_login(fleet_secured, "uav2-planner", "uav2")  # logged in, but uav2's
+    got: list[m.VelocityCommand] = []
+    try:
+        bridge1.subscribe(bridge1.keys.command, m.VelocityCommand, lambda c, t: got.append(c))
+        own = planner1.publisher(planner1.keys.command)
+        hostile = planner2.publisher(bridge1.keys.command)  # uav2 on uav1's command key
+        time.sleep(1.0)
+        for k in range(20):
+            hostile.put(command(1000 + k, 9.0))
+            own.put(command(k, 1.0))
+            time.sleep(0.05)
+        # THEN every command uav1's bridge gets is its own planner's, and they keep coming
+        assert wait_for(lambda: len(got) >= 15, 5)
+        time.sleep(0.5)
+        assert {c.speed_m_s for c in got} == {1.0}
+        assert max(c.seq for c in got) >= 15
+    finally:
+        for b in (bridge1, planner1, planner2):
+            b.close()
+
+
+def test_the_ground_station_serves_perception_to_every_vehicle_and_commands_none(
+        fleet_secured):
+    ground = fleet_login(fleet_secured, "ground", "uav1")
+    planners = {v: fleet_login(fleet_secured, f"{v}-planner", v) for v in ("uav1", "uav2")}
+    occ: dict[str, list] = {"uav1": [], "uav2": []}
+    commands: list = []
+    sample = m.SectorOccupancy(1, 1, "camera", 1.57, (1.0,) + (0.0,) * 8, (False,) * 9,
+                               (5,) * 9, (float("inf"),) * 9, (float("inf"),) * 9)
+    try:
+        for v, p in planners.items():
+            p.subscribe(p.keys.camera_occupancy, m.SectorOccupancy,
+                        lambda o, t, v=v: occ[v].append(o))
+        planners["uav2"].subscribe(planners["uav2"].keys.command, m.VelocityCommand,
+                                   lambda c, t: commands.append(c))
+        pubs = [ground.publisher(p.keys.camera_occupancy) for p in planners.values()]
+        rogue = ground.publisher(planners["uav2"].keys.command)
+        time.sleep(1.0)
+        for _ in range(10):
+            for pub in pubs:
+                pub.put(sample)
+            rogue.put(command(1, 9.0))
+            time.sleep(0.05)
+        assert wait_for(lambda: len(occ["uav1"]) >= 5 and len(occ["uav2"]) >= 5, 5)
+        time.sleep(0.3)
+        assert commands == []
+    finally:
+        for b in (ground, *planners.values()):
+            b.close()

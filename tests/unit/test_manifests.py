@@ -117,3 +117,21 @@ def test_the_systemd_target_starts_onboard_services_only():
 def test_docs_services_md_is_generated_from_the_manifests():
     assert (REPO / "docs/services.md").read_text() == markdown(), \
         "run: python -m foam_common.manifests > docs/services.md"
+
+
+def test_a_fleets_acl_keeps_each_vehicle_to_its_own_keys():
+    from foam_common.manifests import fleet_access_control
+
+    a = fleet_access_control(["uav1", "uav2", "uav10"])
+    grants = {r["id"].removeprefix("put-"): r["key_exprs"] for r in a["rules"]
+              if r["id"].startswith("put-")}
+    for vid in ("uav1", "uav2", "uav10"):
+        for name in ("camera", "lidar", "planner", "mavlink"):
+            keys = grants[f"{vid}-{name}"]
+            assert keys and all(k.startswith(f"foam/{vid}/") for k in keys)
+    assert "foam/uav2/planner/command" in grants["uav2-planner"]
+    assert not any("command" in k or k.endswith("/state") for k in grants["ground"])
+    assert {k.split("/")[1] for k in grants["ground"]} == {"uav1", "uav2", "uav10"}
+    assert all(k.split("/")[3] == "occupancy" or "perception" in k for k in grants["ground"])
+    everyone = next(s for s in a["subjects"] if s["id"] == "everyone")["usernames"]
+    assert "uav10-planner" in everyone and "record" in everyone
