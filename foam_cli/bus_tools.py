@@ -34,13 +34,17 @@ def add_router_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help=f"endpoint to listen on, repeatable (default {DEFAULT_ENDPOINT}); "
                         f"tcp/0.0.0.0:7447 lets a ground station in")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="another router to join, repeatable: a vehicle's router joins the "
+                        "ground station's (a mesh)")
     p.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config (e.g. TLS)")
     p.add_argument("--log-level", default="INFO")
 
 
 def run_router(args: argparse.Namespace) -> int:
     # a config file brings its own listen endpoints unless --listen overrides them
-    zc = router_config(args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT]))
+    zc = router_config(args.listen or ([] if args.zenoh_config else [DEFAULT_ENDPOINT]),
+                       getattr(args, "connect", None) or ())
     if args.zenoh_config:
         from dataclasses import replace
 

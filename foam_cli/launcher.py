@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from foam_common import messages as m
-from foam_common.bus import DEFAULT_ENDPOINT, Bus, open_session, router_config
+from foam_common.bus import DEFAULT_ENDPOINT, Bus, free_endpoint, open_session, router_config
 from foam_common.config import (
     ConfigError,
     add_realism_arg,
@@ -36,6 +36,7 @@ from foam_common.runtime import Shutdown
 log = logging.getLogger("foam.up")
 SERVICES = tuple(MANIFESTS)
 DEFAULT_SERVICES = ("camera", "lidar", "planner", "sim")
+GROUND_SERVICES = ("camera", "lidar")  # perception a ground station may run for a vehicle
 SIM_MAVLINK_PORT = 14550
 STOP_GRACE_S = 5.0
 RESTART_DELAY_S = 1.0
@@ -87,14 +88,24 @@ class Launcher:
             + (["--view"] if getattr(args, "view", False) else [])
         if self.record_args and "record" not in self.services:
             self.services.insert(0, "record")  # first: it must hear the episode's start
+        # perception off-board: a router per vehicle joined to this one (the ground
+        # station's), each vehicle's other services on its own router
+        self.ground = [s.strip() for s in (getattr(args, "ground_services", "") or "")
+                       .split(",") if s.strip()] if getattr(args, "perception", "onboard") \
+            == "ground" else []
+        if set(self.ground) - set(GROUND_SERVICES):
+            raise ConfigError(f"--ground-services: {','.join(self.ground)}: of "
+                              f"{','.join(GROUND_SERVICES)}")
+        self.vehicle_routers: dict[str, str] = {}
         unknown = set(self.services) - set(SERVICES)
         if unknown:
             raise ConfigError(f"--services: {', '.join(sorted(unknown))} not among "
                               f"{', '.join(SERVICES)}")
 
-    def child_env(self, vehicle_id: str | None = None) -> dict[str, str]:
+    def child_env(self, vehicle_id: str | None = None, endpoint: str | None = None
+                  ) -> dict[str, str]:
         env = dict(os.environ)
-        env.update({"FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": self.endpoint,
+        env.update({"FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": endpoint or self.endpoint,
                     "FOAM_VEHICLE_ID": vehicle_id or self.cfg.vehicle_id,
                     "PYTHONUNBUFFERED": "1"})
         env.pop("FOAM_ZENOH_LISTEN", None)
@@ -105,10 +116,23 @@ class Launcher:
         if self.args.config:
             sets += ["--config", self.args.config]
         vids = vehicle_ids(self.cfg.sim.vehicles, self.cfg.vehicle_id)
+        if self.ground:
+            for vid in vids:
+                self._spawn_router(vid)
         for name in self.services:
             # a fleet: each vehicle's own services; one sim flies them all
             for vid in vids if name not in ("sim", "record") else vids[:1]:
                 self._spawn(name, sets, vid if len(vids) > 1 else None)
+
+    def _spawn_router(self, vid: str) -> None:
+        """The vehicle's own router, joined to the ground station's (this one)."""
+        endpoint = free_endpoint()
+        argv = [*console_script("router"), "--listen", endpoint, "--connect", self.endpoint]
+        log_path = self.run_dir / f"router-{vid}.log" if self.run_dir else None
+        child = Child(f"router-{vid}", argv, self.child_env(), log_path)
+        child.start()
+        self.children.append(child)
+        self.vehicle_routers[vid] = endpoint
 
     def _spawn(self, name: str, sets: list[str], vid: str | None) -> None:
         argv = console_script(name) + sets
@@ -125,7 +149,10 @@ class Launcher:
                 argv += ["--result-json", str(self.run_dir / "result.json")]
         label = f"{name}-{vid}" if vid and name not in ("sim", "record") else name
         log_path = self.run_dir / f"{label}.log" if self.run_dir else None
-        child = Child(label, argv, self.child_env(vid), log_path)
+        # on the vehicle's router unless the ground station runs it (or it is the sim)
+        onboard = name not in (*self.ground, "sim", "record")
+        endpoint = self.vehicle_routers.get(vid or self.cfg.vehicle_id) if onboard else None
+        child = Child(label, argv, self.child_env(vid, endpoint), log_path)
         child.start()
         self.children.append(child)
         if name == "record":
@@ -228,6 +255,12 @@ def add_up_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
     p.add_argument("--autopilot", choices=["px4", "ardupilot"],
                    help="the sim plays this autopilot over MAVLink, foam-mavlink in the loop "
                         "(real time)")
+    p.add_argument("--perception", choices=("onboard", "ground"), default="onboard",
+                   help="ground: each vehicle gets its own router joined to the embedded one "
+                        "(the ground station's), where --ground-services run for every "
+                        "vehicle; the planner (and bridge) on the vehicle's router")
+    p.add_argument("--ground-services", default="camera",
+                   help=f"with --perception ground: of {','.join(GROUND_SERVICES)}")
     p.add_argument("--listen", help=f"the embedded router's endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--router", metavar="ENDPOINT",
                    help="use the router running there (foam-router) instead of embedding one")

@@ -60,8 +60,9 @@ def zenoh_config(zc: ZenohConfig) -> zenoh.Config:
     if zc.username:
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(zc.username))
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(_password(zc)))
-    if zc.mode != "router":
-        # keep retrying a router that is down or restarting instead of giving up
+    if zc.mode != "router" or connect:
+        # keep retrying a router that is down or restarting instead of giving up (a
+        # vehicle's router too, dialling the ground station's)
         conf.insert_json5("connect/exit_on_failure", "false")
         conf.insert_json5("connect/timeout_ms", "2000")
     return conf
@@ -83,8 +84,18 @@ def open_session(zc: ZenohConfig) -> zenoh.Session:
     return zenoh.open(zenoh_config(zc))
 
 
-def router_config(listen: Sequence[str] = (DEFAULT_ENDPOINT,)) -> ZenohConfig:
-    return ZenohConfig(mode="router", listen=tuple(listen), connect=())
+def free_endpoint(host: str = "127.0.0.1") -> str:
+    """A TCP endpoint on a port free now (for routers started on one machine)."""
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind((host, 0))
+        return f"tcp/{host}:{sock.getsockname()[1]}"
+
+
+def router_config(listen: Sequence[str] = (DEFAULT_ENDPOINT,), connect: Sequence[str] = ()
+                  ) -> ZenohConfig:
+    return ZenohConfig(mode="router", listen=tuple(listen), connect=tuple(connect))
 
 
 # ---------------------------------------------------------------- command line

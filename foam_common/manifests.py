@@ -176,6 +176,9 @@ def console_script(name: str) -> list[str]:
     found = shutil.which(script)
     if found:
         return [found]
+    if name == "router":  # foam-router is a tool, not a service with a manifest
+        return [sys.executable, "-c", "from foam_cli.bus_tools import router_main; "
+                "raise SystemExit(router_main())"]
     return [sys.executable, "-m", MANIFESTS[name].module]
 
 

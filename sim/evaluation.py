@@ -145,18 +145,15 @@ def _run_over_zenoh(task: Task) -> tuple[dict, list[tuple[float, float]]]:
     """The real services as processes on their own embedded router, the sim in lockstep:
     the same episode as inproc, through the bus (slower; for fidelity)."""
     import signal
-    import socket
     import subprocess
     import tempfile
 
-    from foam_common.bus import open_session, router_config
+    from foam_common.bus import free_endpoint, open_session, router_config
     from foam_common.manifests import console_script
 
     cfg = task.config()
     camera, lidar = sensors_used(cfg)
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+    endpoint = free_endpoint()
     router = open_session(router_config([endpoint]))
     env = {**os.environ, "FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": endpoint}
     sets = [a for o in task.all_overrides() for a in ("--set", o)]

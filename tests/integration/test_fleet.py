@@ -5,11 +5,19 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
+import signal
+import subprocess
+import sys
 import threading
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.conftest import free_port
 from tests.integration.procs import Procs, wait_for
 
 pytestmark = pytest.mark.integration
@@ -166,3 +174,46 @@ def test_two_vehicles_meeting_head_on_pass_each_other():
         fleet.close()
     assert [r.outcome for r in results] == ["success", "success"]
     assert fleet.min_separation_m > 1.0  # two radii and more
+
+
+# ---------------------------------------------------------------- the deployed shape
+
+
+def test_perception_on_the_ground_a_router_per_vehicle_and_one_link_lost(tmp_path):
+    """``foam demo --perception ground``: each vehicle's planner on its own router joined
+    to the ground station's, where every vehicle's lidar perception and the sim run. One
+    vehicle's router killed mid-flight: that vehicle holds, the other reaches its goal."""
+    run = tmp_path / "run"
+    demo = subprocess.Popen(
+        [str(Path(sys.executable).parent / "foam"), "demo", "--world", "crossing",
+         "--seed", SEED, "--vehicles", "2", "--planner", "lidar-only", "--perception",
+         "ground", "--ground-services", "lidar", "--services", "lidar,planner,sim",
+         "--listen", f"tcp/127.0.0.1:{free_port()}", "--set", "sim.t_max_s=20",
+         "--run-dir", str(run)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out: list[str] = []
+    threading.Thread(target=lambda: out.extend(demo.stdout), daemon=True).start()
+    try:
+        assert wait_for(lambda: any("started sim" in line for line in out), 60), out
+        pid = int(next(re.search(r"router-uav2 \(pid (\d+)\)", line).group(1)
+                       for line in out if "started router-uav2" in line))
+        sim_log = run / "sim.log"
+        assert wait_for(lambda: sim_log.exists() and "-> flying" in sim_log.read_text(), 90)
+        time.sleep(3.0)
+        os.kill(pid, signal.SIGKILL)
+        demo.wait(240)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+    text = "".join(out)
+    # the planners dialled their vehicles' routers, the lidars the ground station's
+    logs = {p.stem: p.read_text() for p in run.glob("*.log")}
+    ground = re.search(r"router listening on (tcp/[\d.:]+)", text)
+    assert ground, text
+    for vid in VIDS:
+        assert ground.group(1) not in logs[f"planner-{vid}"].split("opening a client")[1][:120]
+        assert ground.group(1) in logs[f"lidar-{vid}"].split("opening a client")[1][:120]
+    record = json.loads((run / "result.json").read_text())
+    vehicles = {v["vehicle_id"]: v for v in record["vehicles"]}
+    assert vehicles["uav1"]["result"]["outcome"] == "success", text[-2000:]
+    assert vehicles["uav2"]["result"]["outcome"] == "timeout", text[-2000:]
+    assert max(abs(row[4]) for row in vehicles["uav2"]["trajectory"][-30:]) < 0.3
