@@ -81,6 +81,14 @@ class Launcher:
         # refuse a bad configuration here, before any process starts
         self.cfg = load_config(args.config, self.overrides)
         self.services = [s.strip() for s in args.services.split(",") if s.strip()]
+        if self.cfg.sim.vehicles > 1 and "sim" in self.services:
+            from sim.worlds import build_world, place_vehicles  # numpy only, no pybullet
+
+            try:
+                place_vehicles(build_world(self.cfg.sim.world, self.cfg.sim.world_seed),
+                               self.cfg.sim.vehicles)
+            except ValueError as exc:
+                raise ConfigError(f"--vehicles {self.cfg.sim.vehicles}: {exc}") from None
         self.autopilot = getattr(args, "autopilot", None)
         if self.autopilot and "mavlink" not in self.services:
             self.services.append("mavlink")  # the bridge in the loop, as on the vehicle
@@ -240,8 +248,8 @@ class Progress:
 
 
 def add_up_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
-    p.add_argument("--world", default="forest" if demo else None,
-                   help="pole | forest | forest-dense | bugtrap | town | FILE")
+    p.add_argument("--world", help="pole | forest | forest-dense | bugtrap | town | crossing | "
+                   "FILE" + (" (default forest; crossing for a fleet)" if demo else ""))
     p.add_argument("--speed", type=float, default=4.5 if demo else None, help="[m/s]")
     p.add_argument("--seed", type=int, default=None, help="world seed")
     p.add_argument("--vehicles", type=int, default=None,
@@ -319,6 +327,8 @@ def run_up(args: argparse.Namespace) -> int:
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    if args.world is None:  # a fleet flies the world with a place for each vehicle
+        args.world = "crossing" if (args.vehicles or 1) > 1 else "forest"
     stamp = time.strftime("%Y%m%d-%H%M%S")
     args.run_dir = args.run_dir or f"runs/demo-{stamp}"
     args.exit_after = True

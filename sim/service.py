@@ -20,14 +20,14 @@ from dataclasses import replace
 from pathlib import Path
 
 from foam_common import messages as m
-from foam_common.config import ConfigError
+from foam_common.config import FoamConfig
 from foam_common.keys import Keys, vehicle_ids
 from foam_common.runtime import NS_PER_S, now_ns
 from foam_common.service import Service, service_main
 from sim.episode import Episode
 from sim.fleet import Fleet, fleet_summary
 from sim.link import SimLink
-from sim.worlds import build_world
+from sim.worlds import build_world, place_vehicles
 
 IDLE_WAIT_S = 0.1
 
@@ -37,12 +37,21 @@ class SimService(Service):
 
     name = "sim"
 
+    @classmethod
+    def preflight(cls, cfg: FoamConfig) -> None:
+        sim = cfg.sim
+        try:
+            place_vehicles(build_world(sim.world, sim.world_seed), sim.vehicles)
+        except ValueError as exc:
+            raise SystemExit(f"foam-sim: {exc}") from None
+        if sim.vehicles > 1 and sim.autopilot != "none":
+            raise SystemExit("foam-sim: a fleet (sim.vehicles > 1) flies the command keys: "
+                             "sim.autopilot must be none")
+
     def setup(self) -> None:
         sim = self.cfg.sim
         lossless = sim.lockstep and sim.autopilot == "none"
         self.vids = vehicle_ids(sim.vehicles, self.cfg.vehicle_id)
-        if sim.vehicles > 1 and sim.autopilot != "none":
-            raise ConfigError("sim.vehicles > 1 flies the command keys (sim.autopilot = none)")
         self.link = SimLink(self.bus, Keys(self.vids[0]), lossless, self.counters)
         # a fleet's other vehicles: their own keys on the same session
         self.links = [self.link] + [SimLink(self.bus, Keys(v), lossless, self.counters,
