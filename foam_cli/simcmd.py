@@ -18,6 +18,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
                                                    "town | FILE")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--speed", type=float, default=None, help="[m/s]")
+    p.add_argument("--vehicles", type=int, default=None,
+                   help="a fleet: uav1 ... uavN (world crossing), each against its own "
+                        "services (FOAM_VEHICLE_ID), or all in-process with --inproc")
     add_realism_arg(p)
     p.add_argument("--plot", metavar="OUT.png", help="write the top-down picture here")
     p.add_argument("--inproc", action="store_true",
@@ -31,10 +34,13 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     extra = flag_overrides(args, (("world", "sim.world"), ("seed", "sim.world_seed"),
-                                  ("speed", "sim.speed_m_s"), ("realism", "sim.realism")))
+                                  ("speed", "sim.speed_m_s"), ("realism", "sim.realism"),
+                                  ("vehicles", "sim.vehicles")))
     if args.planner:
         extra += list(planner_preset(args.planner))
     cfg = exit_on_config_error(lambda: config_from_args(args, extra))
+    if cfg.sim.vehicles > 1:
+        return _run_fleet(args, cfg)
     if args.inproc:
         from sim.episode import Episode
         from sim.inproc import Pipeline
@@ -109,3 +115,63 @@ def _start_recorder(args: argparse.Namespace):
     proc = subprocess.Popen(argv)
     time.sleep(2.0)  # it must hear the episode start (the sim waits for its services too)
     return proc
+
+
+def _run_fleet(args: argparse.Namespace, cfg) -> int:
+    """A fleet's episode: in-process, or against each vehicle's running services."""
+    from dataclasses import replace
+
+    from foam_common.keys import vehicle_ids
+    from sim.worlds import build_world, place_vehicles
+
+    world = build_world(cfg.sim.world, cfg.sim.world_seed)
+    try:
+        place_vehicles(world, cfg.sim.vehicles)
+    except ValueError as exc:
+        raise SystemExit(f"foam sim: {exc}") from None
+    if args.record or args.view:
+        raise SystemExit("foam sim: a fleet is not recorded (--record, --view): record "
+                         "each vehicle with foam-record --vehicle-id")
+    vids = vehicle_ids(cfg.sim.vehicles, cfg.vehicle_id)
+    if args.inproc:
+        from sim.fleet import Fleet, fleet_summary
+        from sim.inproc import Pipeline, run_fleet
+
+        cfgs = [replace(cfg, vehicle_id=v) for v in vids]
+        fleet = Fleet(world, cfgs)
+        try:
+            results = run_fleet(fleet, [Pipeline(c) for c in cfgs])
+            tracks = [np.array([[s.x_m, s.y_m] for s in ep.trace.samples])
+                      for ep in fleet.episodes]
+            summary = fleet_summary([dict(r.__dict__) for r in results],
+                                    fleet.min_separation_m)
+        finally:
+            fleet.close()
+        rows = [(v, dict(r.__dict__)) for v, r in zip(vids, results, strict=True)]
+    else:
+        from sim.service import SimService
+
+        out = Path(tempfile.mkdtemp(prefix="foam-sim-")) / "result.json"
+        args.exit_after, args.episodes, args.result_json = True, 1, str(out)
+        SimService(cfg, args).run()
+        if not out.exists():
+            raise SystemExit("foam sim: the episode did not finish")
+        record = json.loads(out.read_text())
+        summary = record["result"]
+        rows = [(v["vehicle_id"], v["result"]) for v in record["vehicles"]]
+        tracks = [np.array(v["trajectory"])[:, 1:3] for v in record["vehicles"]]
+    for vid, r in rows:
+        hit = f", hit {r['collided_with']}" if r.get("collided_with") else ""
+        print(f"{vid}: {r['outcome']} in {float(r['time_s']):.1f} s, path ratio "
+              f"{float(r['path_ratio']):.2f}{hit}")
+    sep = summary.get("min_separation_m")
+    print(f"{cfg.sim.world} seed {cfg.sim.world_seed}, {len(rows)} vehicles: "
+          f"{summary['outcome']}, closest two {'–' if sep is None else f'{sep:.2f}'} m apart")
+    if args.plot:
+        from sim.plot import plot_trajectories
+
+        plot_trajectories(world, [(t, r["outcome"] == "success", v)
+                                  for t, (v, r) in zip(tracks, rows, strict=True)],
+                          args.plot, f"{world.name} seed {world.seed}: {summary['outcome']}")
+        print(f"picture: {args.plot}")
+    return 0 if summary["outcome"] == "success" else 1
