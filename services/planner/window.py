@@ -61,6 +61,7 @@ PROBE_BELOW_M_S = 0.3  # camera only and slower than this: probe for parallax
 PROBE_M_S = 0.4
 PROBE_CLEAR_M = 1.0  # ... while no known obstacle lies this far along the course
 MOVER_MARGIN_M = 0.4  # kept beyond the radius from where a mover will be
+TRAFFIC_MARGIN_M = 0.5  # and beyond that from where another vehicle of the fleet will be
 DWELL_S, DWELL_SAMPLES = 1.5, 6  # ... and for this long standing at the stop
 
 
@@ -154,10 +155,11 @@ class DynamicWindow:
         self.memory.poses.note(state)
 
     def note_traffic(self, vid: str, state: VehicleState) -> None:
-        """Another vehicle's own state: flown around as a mover of this airframe's radius."""
+        """Another vehicle's own state: flown around as a mover of this airframe's radius
+        and ``TRAFFIC_MARGIN_M`` more (it steers too: its velocity now is a short guess)."""
         self.memory.movers.note_traffic(vid, self.memory.poses.to_memory(
-            state.position_enu_m[:2]), np.array(state.velocity_enu_m_s[:2]), self.radius,
-            state.stamp_ns)
+            state.position_enu_m[:2]), np.array(state.velocity_enu_m_s[:2]),
+            self.radius + TRAFFIC_MARGIN_M, state.stamp_ns)
 
     def plan(self, now_ns: int, state: VehicleState, profiles: Sequence[SectorOccupancy],
              p_fused: np.ndarray, blind: np.ndarray, cruise_m_s: float, cap_m_s: float,
