@@ -384,17 +384,16 @@ def _report_fleet(launcher: Launcher, record: dict) -> int:
     assert run_dir is not None
     import numpy as np
 
-    from sim.plot import plot_trajectories
-    from sim.worlds import build_world
+    from sim.plot import plot_fleet
+    from sim.worlds import build_world, place_vehicles
 
     cfg = launcher.cfg
     world = build_world(cfg.sim.world, cfg.sim.world_seed)
     runs = [(np.array(v["trajectory"])[:, 1:3], v["result"]["outcome"] == "success",
              v["vehicle_id"]) for v in record["vehicles"]]
     r = record["result"]
-    png = plot_trajectories(world, runs, run_dir / "trajectory.png",
-                            f"{world.name} seed {world.seed}, {len(runs)} vehicles: "
-                            f"{r['outcome']} (failures red)")
+    png = plot_fleet(place_vehicles(world, len(runs)), runs, run_dir / "trajectory.png",
+                     f"{world.name} seed {world.seed}, {len(runs)} vehicles: {r['outcome']}")
     summary = {"world": world.name, "seed": world.seed, "speed_m_s": cfg.sim.speed_m_s,
                "planner": launcher.args.planner, **r,
                "vehicles": [{"vehicle_id": v["vehicle_id"], **v["result"]}

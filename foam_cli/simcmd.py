@@ -168,10 +168,11 @@ def _run_fleet(args: argparse.Namespace, cfg) -> int:
     print(f"{cfg.sim.world} seed {cfg.sim.world_seed}, {len(rows)} vehicles: "
           f"{summary['outcome']}, closest two {'–' if sep is None else f'{sep:.2f}'} m apart")
     if args.plot:
-        from sim.plot import plot_trajectories
+        from sim.plot import plot_fleet
 
-        plot_trajectories(world, [(t, r["outcome"] == "success", v)
-                                  for t, (v, r) in zip(tracks, rows, strict=True)],
-                          args.plot, f"{world.name} seed {world.seed}: {summary['outcome']}")
+        plot_fleet(place_vehicles(world, len(rows)),
+                   [(t, r["outcome"] == "success", v) for t, (v, r) in
+                    zip(tracks, rows, strict=True)],
+                   args.plot, f"{world.name} seed {world.seed}: {summary['outcome']}")
         print(f"picture: {args.plot}")
     return 0 if summary["outcome"] == "success" else 1

@@ -16,7 +16,7 @@ from matplotlib.patches import Circle, Polygon
 from sim.worlds import World
 
 
-def draw_world(ax: plt.Axes, world: World) -> None:
+def draw_world(ax: plt.Axes, world: World, mission: bool = True) -> None:
     for c in world.cylinders:
         ax.add_patch(Circle((c.x_m, c.y_m), c.radius_m, color="saddlebrown"))
     for b in world.boxes:
@@ -25,10 +25,11 @@ def draw_world(ax: plt.Axes, world: World) -> None:
                for x, y in ((-b.size_x_m / 2, -b.size_y_m / 2), (b.size_x_m / 2, -b.size_y_m / 2),
                             (b.size_x_m / 2, b.size_y_m / 2), (-b.size_x_m / 2, b.size_y_m / 2))]
         ax.add_patch(Polygon(pts, color="dimgray"))
-    (sx, sy), (gx, gy) = world.start_xy_m, world.goal_xy_m
-    ax.plot([sx, gx], [sy, gy], "k--", lw=0.8, label="start-goal line")
-    ax.plot(sx, sy, "go", ms=8, label="start")
-    ax.plot(gx, gy, "r*", ms=14, label="goal")
+    if mission:
+        (sx, sy), (gx, gy) = world.start_xy_m, world.goal_xy_m
+        ax.plot([sx, gx], [sy, gy], "k--", lw=0.8, label="start-goal line")
+        ax.plot(sx, sy, "go", ms=8, label="start")
+        ax.plot(gx, gy, "r*", ms=14, label="goal")
     x0, y0, x1, y1 = world.bounds_m
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
@@ -63,6 +64,25 @@ def plot_trajectories(world: World, runs: Sequence[tuple[np.ndarray, bool, str]]
         ax.plot(xy[:, 0], xy[:, 1], color="tab:blue" if ok else "tab:red", lw=1, alpha=0.7)
         if not ok and len(xy):
             ax.plot(xy[-1, 0], xy[-1, 1], "rx", ms=8, mew=2)
+    return _save(fig, ax, title, out)
+
+
+def plot_fleet(places: Sequence[World], runs: Sequence[tuple[np.ndarray, bool, str]],
+               out: str | Path, title: str = "") -> Path:
+    """A fleet's paths over one map, a colour per vehicle: each its start (dot), goal (star)
+    and path, a failure's end an x."""
+    fig, ax = plt.subplots(figsize=(7, 7))
+    draw_world(ax, places[0], mission=False)
+    for k, (place, (xy, ok, label)) in enumerate(zip(places, runs, strict=True)):
+        colour = f"C{k % 10}"
+        (sx, sy), (gx, gy) = place.start_xy_m, place.goal_xy_m
+        ax.plot([sx, gx], [sy, gy], "--", color=colour, lw=0.6)
+        ax.plot(sx, sy, "o", color=colour, ms=8)
+        ax.plot(gx, gy, "*", color=colour, ms=14)
+        ax.plot(xy[:, 0], xy[:, 1], color=colour, lw=1.5, label=label)
+        if not ok and len(xy):
+            ax.plot(xy[-1, 0], xy[-1, 1], "x", color="red", ms=10, mew=2.5)
+    ax.legend(loc="upper left", fontsize=8)
     return _save(fig, ax, title, out)
 
 
