@@ -540,3 +540,11 @@ def test_traffic_off_ignores_other_vehicles():
     on.note_traffic("uav2", VehicleState(0, 0, (5.0, 0.0, 2.0), (0.0, 0.0, 0.0), 0.0, 0.0,
                                          0.0, 0.0, True, "OFFBOARD"))
     assert list(on.window.memory.movers.traffic) == ["uav2"]
+
+
+def test_a_vehicle_gives_way_to_the_ids_before_its_own():
+    from foam_common.keys import gives_way
+
+    assert gives_way("uav2", "uav1") and gives_way("uav3", "uav2")
+    assert not gives_way("uav1", "uav2") and not gives_way("uav1", "uav1")
+    assert gives_way("uav10", "uav9")  # by number, not by letter
