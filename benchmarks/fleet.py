@@ -78,16 +78,21 @@ def fly(n: int, seed: int) -> dict:
     tap = open_session(ZenohConfig(mode="client", connect=(ground,)))
     sub = tap.declare_subscriber("foam/**", on_sample)
     cpu: dict[int, float] = {}
+    cpu_at_start: dict[int, float] = {}  # when the flight began: start-up is not flying
     pids: dict[str, int] = {}
+    sim_log = run / "sim.log"
     while launcher.poll() is None:
         for line in list(out):
             m = re.search(r"started (\S+) \(pid (\d+)\)", line)
             if m:
                 pids[m.group(1)] = int(m.group(2))
+        flying = sim_log.exists() and "-> flying" in sim_log.read_text()
         for pid in pids.values():
             v = cpu_s(pid)
             if v is not None:
                 cpu[pid] = v
+                if not flying:
+                    cpu_at_start[pid] = v
         time.sleep(0.2)
     sub.undeclare()
     tap.close()
@@ -95,8 +100,8 @@ def fly(n: int, seed: int) -> dict:
     rows = record.get("vehicles") or [{"vehicle_id": vehicle_ids(1)[0],
                                        "result": record["result"]}]
     flight_s = max(float(r["result"]["time_s"]) for r in rows)
-    ground_cpu = sum(cpu.get(pid, 0.0) for name, pid in pids.items()
-                     if name.split("-")[0] in ("camera", "lidar"))
+    ground_cpu = sum(cpu.get(pid, 0.0) - cpu_at_start.get(pid, 0.0)
+                     for name, pid in pids.items() if name.split("-")[0] in ("camera", "lidar"))
     per_vehicle = []
     for row in rows:
         vid = row["vehicle_id"]
@@ -106,14 +111,15 @@ def fly(n: int, seed: int) -> dict:
         traffic = [c for k, c in counts.items() if k.endswith("/state")
                    and not k.startswith(f"foam/{vid}/")]
         r = row["result"]
+        own_s = float(r["time_s"])  # its keys carry messages while it flies
         per_vehicle.append({
             "vehicle_id": vid, "outcome": r["outcome"],
-            "bus_msgs_per_s": round(sum(c[0] for c in mine.values()) / flight_s, 1),
-            "bus_kB_per_s": round(sum(c[1] for c in mine.values()) / flight_s / 1e3, 1),
+            "bus_msgs_per_s": round(sum(c[0] for c in mine.values()) / own_s, 1),
+            "bus_kB_per_s": round(sum(c[1] for c in mine.values()) / own_s / 1e3, 1),
             "link_msgs_per_s": round((sum(c[0] for c in link.values())
-                                      + sum(c[0] for c in traffic)) / flight_s, 1),
+                                      + sum(c[0] for c in traffic)) / own_s, 1),
             "link_kB_per_s": round((sum(c[1] for c in link.values())
-                                    + sum(c[1] for c in traffic)) / flight_s / 1e3, 1),
+                                    + sum(c[1] for c in traffic)) / own_s / 1e3, 1),
             "latency_ms_p50": round(float(r["command_latency_ms_p50"]), 1),
             "latency_ms_p99": round(float(r["command_latency_ms_p99"]), 1)})
     return {"vehicles": n, "flight_s": round(flight_s, 1),
