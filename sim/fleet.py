@@ -55,6 +55,11 @@ class Fleet:
         return [ep.outcome for ep in self.episodes]
 
     @property
+    def latest(self) -> Episode:
+        """The episode furthest on: its time is the fleet's (the others ended earlier)."""
+        return max(self.episodes, key=lambda ep: ep.time_ns)
+
+    @property
     def over(self) -> bool:
         return all(ep.outcome for ep in self.episodes)
 
@@ -62,7 +67,7 @@ class Fleet:
         for k, ep in enumerate(self.episodes):
             self._tick_pos[k] = GONE_M if ep.outcome in CRASHED else ep.quad.pos
             self._tick_vel[k] = 0.0 if ep.outcome else ep.quad.vel
-        self._tick_s = max(ep.time_ns for ep in self.episodes) / 1e9
+        self._tick_s = self.latest.time_ns / 1e9
 
     def _peers_seen_by(self, others: list[int]):
         def at(t_s: float) -> list[tuple[float, float, float]]:

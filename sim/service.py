@@ -106,7 +106,8 @@ class SimService(Service):
         while controls:
             c = controls.pop(0)
             if c.command == "stop" and self.episode is not None:
-                self.episode.stop()
+                for ep in self.fleet.episodes if self.fleet is not None else [self.episode]:
+                    ep.stop()
                 self._finish()
             elif c.command == "reset":
                 self.start_episode(c.world, c.world_seed, c.speed_m_s)
@@ -173,13 +174,15 @@ class SimService(Service):
             link.state_out.put(state)
         for link, ep, state in states:
             command = link.exchange_state(ep, state, lockstep, timeout, sent=True)
-            ep.apply(command, (time.perf_counter() - t_wall) * 1e3 if command else None)
+            ep.apply(command, None if command is None else
+                     (time.perf_counter() - t_wall) * 1e3)
         over = fleet.advance()
-        self._clock(self.episode)
+        latest = fleet.latest  # the fleet's clock: the episodes still flying
+        self._clock(latest)
         if over:
             self._finish()
         elif not lockstep:
-            ahead = self.episode.time_ns / NS_PER_S - (time.monotonic() - self._wall0)
+            ahead = latest.time_ns / NS_PER_S - (time.monotonic() - self._wall0)
             if ahead > 0:
                 self.shutdown.wait(ahead)
 
@@ -247,7 +250,7 @@ class SimService(Service):
                                                   strict=True)],
                       "world": fleet.episodes[0].world.name,
                       "world_seed": fleet.episodes[0].world.seed,
-                      "real_time_factor": _rtf(self.episode.time_ns, self._wall0)}
+                      "real_time_factor": _rtf(fleet.latest.time_ns, self._wall0)}
             record["trajectory"] = record["vehicles"][0]["trajectory"]
             Path(out).parent.mkdir(parents=True, exist_ok=True)
             Path(out).write_text(json.dumps(record, default=str))
