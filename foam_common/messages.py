@@ -269,7 +269,9 @@ class LinkStatus(_Message):
 EPISODE_COMMANDS = ("reset", "stop")
 # lost: further than LOST_BEYOND_BOUNDS_M outside the world, flying away from the goal
 # mover-collision: hit by, or flown into, an obstacle that moves
-EPISODE_OUTCOMES = ("success", "collision", "mover-collision", "timeout", "lost", "stopped")
+# vehicle-collision: two vehicles of a fleet touched (an outcome of both)
+EPISODE_OUTCOMES = ("success", "collision", "mover-collision", "vehicle-collision", "timeout",
+                    "lost", "stopped")
 
 
 @dataclass(frozen=True, eq=False)

@@ -160,6 +160,11 @@ def test_two_vehicles_flying_straight_at_each_other_both_collide():
     assert results[0].collided_with == "vehicle uav2"
     assert results[1].collided_with == "vehicle uav1"
     assert abs(results[0].collision_position_enu_m[0]) < 1.0  # they met in the middle
+    # ... and the sim can say so on the bus
+    from foam_common.codec import decode, encode
+    from foam_common.messages import EpisodeResult
+
+    assert decode(encode(results[0]), EpisodeResult).outcome == "vehicle-collision"
 
 
 def test_two_vehicles_meeting_head_on_pass_each_other():
