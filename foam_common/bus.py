@@ -271,10 +271,13 @@ class Bus:
         """
         self.subscribe_each(key, cls, lambda _key, msg, t: on_message(msg, t))
 
-    def subscribe_each(self, key: str, cls: type[T],
-                       on_message: Callable[[str, T, int], None]) -> None:
-        """:meth:`subscribe` to a key expression, each sample handed over with its key."""
+    def subscribe_each(self, key: str, cls: type[T], on_message: Callable[[str, T, int], None],
+                       accept: Callable[[str], bool] | None = None) -> None:
+        """:meth:`subscribe` to a key expression, each sample handed over with its key;
+        a sample whose key ``accept`` refuses is ignored before it is decoded."""
         def callback(sample: zenoh.Sample) -> None:
+            if accept is not None and not accept(str(sample.key_expr)):
+                return
             arrived = now_ns()
             try:
                 msg = decode(sample.payload.to_bytes(), cls)

@@ -44,7 +44,9 @@ class PlannerService(Service):
         self.traffic: dict[str, m.VehicleState] = {}
         self._traffic_lock = threading.Lock()
         if c.planner.traffic and c.planner.mode == "foam":
-            self.bus.subscribe_each(self.keys.traffic, m.VehicleState, self._on_traffic)
+            # the vehicle's own state is on the same expression: skipped undecoded
+            self.bus.subscribe_each(self.keys.traffic, m.VehicleState, self._on_traffic,
+                                    lambda key: gives_way(self.keys.vid, vehicle_of(key)))
         # the sim in lockstep names the occupancies each state's decision must see
         self.lockstep: Latest[m.LockstepTick] = self.bus.latest(self.keys.lockstep_tick,
                                                                 m.LockstepTick)
@@ -61,10 +63,8 @@ class PlannerService(Service):
         self.mode.set("idle")
 
     def _on_traffic(self, key: str, state: m.VehicleState, _t: int) -> None:
-        vid = vehicle_of(key)
-        if gives_way(self.keys.vid, vid):
-            with self._traffic_lock:
-                self.traffic[vid] = state
+        with self._traffic_lock:
+            self.traffic[vehicle_of(key)] = state
 
     def _take_traffic(self) -> None:
         with self._traffic_lock:
