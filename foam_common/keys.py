@@ -106,8 +106,8 @@ ALL_STATES = "foam/*/state"  # every vehicle's state on the network: a fleet's t
 
 def gives_way(vid: str, to: str) -> bool:
     """Right of way in a fleet: a vehicle gives way to those whose ids come before its own
-    (uav2 to uav1, uav10 after uav9), and the first flies on; two that both dodged each
-    other kept dodging into each other's new way."""
+    (uav2 to uav1, uav10 after uav9), and the first flies on (were both of two to dodge,
+    each would dodge into the other's new way)."""
     def order(v: str) -> tuple:
         return tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", v))
     return order(to) < order(vid)

@@ -6,7 +6,7 @@ own, where the other vehicles are peer bodies (``Scene.add_peers``) that its cam
 renders, its lidar returns from, and it can hit. The episodes keep one clock: every
 vehicle senses and decides at a tick before any moves, then each flies the tick's
 physics with the others where they are during it (carried on from the tick's start at
-their velocity; the error is a physics step's drift of a 20 ms extrapolation). A
+their velocity, at most one control period's extrapolation). A
 collision between two vehicles ends both; a vehicle that reached its goal hovers there,
 one that crashed leaves the air.
 """
@@ -49,10 +49,6 @@ class Fleet:
         self.min_separation_m = math.inf
         self._snapshot()
         self._place_peers()
-
-    @property
-    def outcomes(self) -> list[str | None]:
-        return [ep.outcome for ep in self.episodes]
 
     @property
     def latest(self) -> Episode:
