@@ -134,20 +134,19 @@ def _run_fleet(args: argparse.Namespace, cfg) -> int:
                          "each vehicle with foam-record --vehicle-id")
     vids = vehicle_ids(cfg.sim.vehicles, cfg.vehicle_id)
     if args.inproc:
-        from sim.fleet import Fleet, fleet_summary
+        from sim.fleet import Fleet
         from sim.inproc import Pipeline, run_fleet
 
         cfgs = [replace(cfg, vehicle_id=v) for v in vids]
         fleet = Fleet(world, cfgs)
         try:
-            results = run_fleet(fleet, [Pipeline(c) for c in cfgs])
+            run_fleet(fleet, [Pipeline(c) for c in cfgs])
             tracks = [np.array([[s.x_m, s.y_m] for s in ep.trace.samples])
                       for ep in fleet.episodes]
-            summary = fleet_summary([dict(r.__dict__) for r in results],
-                                    fleet.min_separation_m)
+            summary = fleet.summary()
         finally:
             fleet.close()
-        rows = [(v, dict(r.__dict__)) for v, r in zip(vids, results, strict=True)]
+        rows = list(zip(vids, summary["vehicles"], strict=True))
     else:
         from sim.service import SimService
 

@@ -123,6 +123,7 @@ class Episode:
         # a fleet's other vehicles (sim/fleet.py): where they are at a sim time [s]
         self.peers_at: Callable[[float], list[tuple[float, float, float]]] | None = None
         self.peer_names: list[str] = []
+        self.hit_vehicle = ""  # the fleet's vehicle this one touched
         self._record()
 
     def _realism(self, config: FoamConfig, rng: np.random.Generator, width: int) -> None:
@@ -303,9 +304,10 @@ class Episode:
             k = self.scene.mover_ids[body]
             self.outcome = "mover-collision"
             self.collided_with = f"mover {k} ({self.world.movers[k].kind})"
-        if body in self.scene.peer_ids:  # another vehicle of the fleet
+        if body in self.scene.peer_ids:  # another vehicle of the fleet (sim/fleet.py)
             self.outcome = "vehicle-collision"
-            self.collided_with = f"vehicle {self.peer_names[self.scene.peer_ids[body]]}"
+            self.hit_vehicle = self.peer_names[self.scene.peer_ids[body]]
+            self.collided_with = f"vehicle {self.hit_vehicle}"
         self.collision_position = tuple(float(v) for v in self.quad.pos)  # type: ignore
 
     def _record(self) -> None:

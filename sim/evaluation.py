@@ -60,6 +60,12 @@ class EpisodeError(RuntimeError):
     """An episode that raised: which one, and what (the episodes before it are kept)."""
 
 
+def plain(result: dict) -> dict:
+    """A result as JSON keeps it: no stamps, an infinity as None."""
+    return {k: None if isinstance(v, float) and math.isinf(v) else v
+            for k, v in result.items() if k not in ("stamp_ns", "seq")}
+
+
 def run_task(task: Task) -> dict:
     """One episode; a plain dict so it crosses process boundaries and lands in JSON."""
     try:
@@ -76,11 +82,7 @@ def run_task(task: Task) -> dict:
         raise EpisodeError(f"{task.world} seed {task.seed}, {task.planner} at "
                            f"{task.speed_m_s:g} m/s: {type(exc).__name__}: {exc}") from None
     out = {"world": task.world, "speed_m_s": task.speed_m_s, "planner": task.planner,
-           "seed": task.seed, "key": task.key, "transport": task.transport}
-    for k, v in r.items():
-        if k in ("stamp_ns", "seq"):
-            continue
-        out[k] = v if not (isinstance(v, float) and math.isinf(v)) else None
+           "seed": task.seed, "key": task.key, "transport": task.transport, **plain(r)}
     out["trajectory"] = [[round(x, 2), round(y, 2)] for x, y in xy[::TRAJECTORY_EVERY]]
     if task.vehicles > 1:
         out["fleet"] = task.vehicles
@@ -121,7 +123,7 @@ def _run_inproc(task: Task) -> tuple[dict, list[tuple[float, float]]]:
 
 def _run_fleet_inproc(task: Task) -> tuple[dict, list, list]:
     from foam_common.keys import vehicle_ids
-    from sim.fleet import Fleet, fleet_summary
+    from sim.fleet import Fleet
     from sim.inproc import Pipeline, run_fleet
     from sim.worlds import build_world
 
@@ -129,14 +131,11 @@ def _run_fleet_inproc(task: Task) -> tuple[dict, list, list]:
     camera, lidar = sensors_used(configs[0])
     fleet = Fleet(build_world(task.world, task.seed), configs, camera=camera, lidar=lidar)
     try:
-        results = run_fleet(fleet, [Pipeline(c) for c in configs])
-        rows = []
-        for r in results:
-            row = {k: v for k, v in r.__dict__.items() if k not in ("stamp_ns", "seq")}
-            rows.append({k: None if isinstance(v, float) and math.isinf(v) else v
-                         for k, v in row.items()})
+        run_fleet(fleet, [Pipeline(c) for c in configs])
+        summary = fleet.summary()
+        summary["vehicles"] = [plain(r) for r in summary["vehicles"]]
         tracks = [[(s.x_m, s.y_m) for s in ep.trace.samples] for ep in fleet.episodes]
-        return fleet_summary(rows, fleet.min_separation_m), tracks[0], tracks
+        return summary, tracks[0], tracks
     finally:
         fleet.close()
 

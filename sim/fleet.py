@@ -77,24 +77,23 @@ class Fleet:
                 ep.scene.move_peers(ep.peers_at(self._tick_s))
 
     def advance(self) -> bool:
-        """One control period for every vehicle still flying; True once all are over."""
-        self._snapshot()
-        for ep in self.episodes:
+        """One control period for every vehicle still flying (the tick's positions and
+        velocities, which the peers are carried on from, were taken when the last one
+        ended); True once all are over."""
+        for k, ep in enumerate(self.episodes):
             if not ep.outcome:
                 ep.advance()
-        self._vehicle_collisions()
+                if ep.hit_vehicle:  # its scene saw it touch another: that one is hit too
+                    self._collide(self.vids.index(ep.hit_vehicle), k)
+        self._close_passes()
         self._snapshot()
         self._place_peers()
         return self.over
 
-    def _vehicle_collisions(self) -> None:
-        """A vehicle that hit another ends the other too; two that came within their radii
-        of each other (checked at the tick) collided, whichever scene saw it first."""
+    def _close_passes(self) -> None:
+        """Two vehicles within their radii of each other at the tick collided, whichever
+        scene missed it; the closest two came is kept."""
         eps = self.episodes
-        for k, ep in enumerate(eps):
-            if ep.outcome == "vehicle-collision" and ep.collided_with.startswith("vehicle "):
-                other = self.vids.index(ep.collided_with.split(" ", 1)[1])
-                self._collide(other, k)
         for i in range(len(eps)):
             for j in range(i + 1, len(eps)):
                 a, b = eps[i], eps[j]
@@ -117,6 +116,10 @@ class Fleet:
 
     def results(self) -> list[EpisodeResult]:
         return [ep.result() for ep in self.episodes]
+
+    def summary(self) -> dict:
+        """The fleet episode as one row (:func:`fleet_summary`)."""
+        return fleet_summary([dict(r.__dict__) for r in self.results()], self.min_separation_m)
 
     def close(self) -> None:
         for ep in self.episodes:

@@ -25,7 +25,7 @@ from foam_common.keys import Keys, vehicle_ids
 from foam_common.runtime import NS_PER_S, now_ns
 from foam_common.service import Service, service_main
 from sim.episode import Episode
-from sim.fleet import Fleet, fleet_summary
+from sim.fleet import Fleet
 from sim.link import SimLink
 from sim.worlds import build_world, place_vehicles
 
@@ -229,16 +229,15 @@ class SimService(Service):
 
     def _finish_fleet(self, fleet: Fleet) -> None:
         """Each vehicle's result on the result key, in vehicle order, then the fleet's."""
-        results = fleet.results()
-        for r in results:
+        for r in fleet.results():
             self.link.result_out.put(r)
         self.episodes_done += 1
-        for vid, r in zip(self.vids, results, strict=True):
+        summary = fleet.summary()
+        rows = summary["vehicles"]
+        for vid, r in zip(self.vids, rows, strict=True):
             self.log.info("episode over for %s: %s in %.1f s (min clearance %.2f m)%s", vid,
-                          r.outcome, r.time_s, r.min_clearance_m,
-                          f", hit {r.collided_with}" if r.collided_with else "")
-        rows = [dict(r.__dict__) for r in results]
-        summary = fleet_summary(rows, fleet.min_separation_m)
+                          r["outcome"], r["time_s"], r["min_clearance_m"],
+                          f", hit {r['collided_with']}" if r["collided_with"] else "")
         self.mode.set(summary["outcome"])
         out = getattr(self.args, "result_json", None) if self.args else None
         if out:

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import free_port
-from tests.integration.procs import Procs, wait_for
+from tests.integration.procs import Procs, run_sim, wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -28,19 +28,11 @@ LIDAR_ONLY = ["planner.w_camera=0", "planner.w_lidar=1"]
 SEED = "1"
 
 
-def fly(procs: Procs, out, *extra: str, during=None) -> dict:
-    sim = procs.start("sim", "--world", "crossing", "--seed", SEED, "--vehicles", "2",
-                      "--exit-after", "--result-json", str(out), *extra)
+def fly(procs: Procs, out, during=None) -> dict:
+    """The sim flying both vehicles through the crossing, ``during`` beside it."""
     if during is not None:
         threading.Thread(target=during, daemon=True).start()
-    try:
-        sim.wait(300)
-    finally:
-        procs.procs.pop("sim", None)
-        if sim.poll() is None:
-            sim.kill()
-    assert out.exists(), procs.log("sim")[-3000:]
-    return json.loads(out.read_text())
+    return run_sim(procs, "crossing", int(SEED), out, "--vehicles", "2", timeout_s=300)
 
 
 def test_two_vehicles_swap_places_through_the_forest(router_endpoint, tmp_path):
@@ -71,9 +63,12 @@ def test_a_vehicle_that_loses_its_planner_holds_and_the_other_flies_on(router_en
             for name in ("lidar", "planner"):
                 procs.start(name, vehicle_id=vid)
 
+        sim_log = tmp_path / "sim.log"
+
         def kill_uav2_planner() -> None:
-            wait_for(lambda: "waiting -> flying" in procs.log("sim"), 60)
-            wait_for(lambda: False, 3.0)
+            wait_for(lambda: sim_log.exists() and "waiting -> flying" in sim_log.read_text(),
+                     60)
+            time.sleep(3.0)
             procs.stop("planner-uav2")
 
         record = fly(procs, tmp_path / "result.json", during=kill_uav2_planner)

@@ -8,10 +8,12 @@ certificate cannot connect at all.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -40,28 +42,37 @@ def secured(tmp_path_factory) -> dict:
         text = text.replace("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}")
         text = text.replace("tls/localhost:7447", f"tls/localhost:{port}")
         (root / name).write_text(text)
+    with running_router(root, "router.json5"):
+        yield {"root": root, "port": port}
+
+
+@contextlib.contextmanager
+def running_router(root: Path, config: str) -> Iterator[None]:
+    """foam-router on ``root / config``, as its own process, until the block ends."""
     exe = Path(sys.executable).parent / "foam-router"
-    log = open(root / "router.log", "wb")  # noqa: SIM115
-    router = subprocess.Popen([str(exe), "--zenoh-config", str(root / "router.json5")],
-                              stdout=log, stderr=subprocess.STDOUT)
-    time.sleep(1.5)
-    assert router.poll() is None, (root / "router.log").read_text()
-    yield {"root": root, "port": port}
-    router.terminate()
-    router.wait(10)
-    log.close()
+    with open(root / "router.log", "wb") as log:
+        router = subprocess.Popen([str(exe), "--zenoh-config", str(root / config)],
+                                  stdout=log, stderr=subprocess.STDOUT)
+        time.sleep(1.5)
+        assert router.poll() is None, (root / "router.log").read_text()
+        try:
+            yield
+        finally:
+            router.terminate()
+            router.wait(10)
 
 
 def login(secured: dict, user: str, password: str | None = None,
-          client_config: Path | None = None) -> Bus:
+          client_config: Path | None = None, vehicle_id: str | None = None) -> Bus:
     root = secured["root"]
     pw_file = root / "passwords" / user
     if password is not None:
         pw_file = root / f"wrong-{user}"
         pw_file.write_text(password)
+    vid = [f"vehicle_id={vehicle_id}"] if vehicle_id else []
     cfg = load_config(overrides=[
         f"zenoh.config_file={client_config or root / 'client.json5'}",
-        f"zenoh.username={user}", f"zenoh.password_file={pw_file}"], env={})
+        f"zenoh.username={user}", f"zenoh.password_file={pw_file}", *vid], env={})
     return Bus.open(cfg, user)
 
 
@@ -197,30 +208,15 @@ def fleet_secured(tmp_path_factory) -> dict:
     client = (SECURE / "client.json5").read_text().replace("/etc/foam/zenoh", str(root))
     (root / "client.json5").write_text(client.replace("tls/localhost:7447",
                                                       f"tls/localhost:{port}"))
-    exe = Path(sys.executable).parent / "foam-router"
-    log = open(root / "router.log", "wb")  # noqa: SIM115
-    router = subprocess.Popen([str(exe), "--zenoh-config", str(root / "fleet-router.json5")],
-                              stdout=log, stderr=subprocess.STDOUT)
-    time.sleep(1.5)
-    assert router.poll() is None, (root / "router.log").read_text()
-    yield {"root": root, "port": port}
-    router.terminate()
-    router.wait(10)
-    log.close()
-
-
-def fleet_login(secured: dict, user: str, vid: str) -> Bus:
-    root = secured["root"]
-    cfg = load_config(overrides=[
-        f"zenoh.config_file={root / 'client.json5'}", f"vehicle_id={vid}",
-        f"zenoh.username={user}", f"zenoh.password_file={root / 'passwords' / user}"], env={})
-    return Bus.open(cfg, user)
+    with running_router(root, "fleet-router.json5"):
+        yield {"root": root, "port": port}
 
 
 def test_a_vehicle_cannot_command_another_and_the_other_flies_on(fleet_secured):
-    bridge1 = fleet_login(fleet_secured, "uav1-mavlink", "uav1")
-    planner1 = fleet_login(fleet_secured, "uav1-planner", "uav1")
-    planner2 = fleet_login(fleet_secured, "uav2-planner", "uav2")  # logged in, but uav2's
+    bridge1 = login(fleet_secured, "uav1-mavlink", vehicle_id="uav1")
+    planner1 = login(fleet_secured, "uav1-planner", vehicle_id="uav1")
+    # logged in, but as uav2's
+    planner2 = login(fleet_secured, "uav2-planner", vehicle_id="uav2")
     got: list[m.VelocityCommand] = []
     try:
         bridge1.subscribe(bridge1.keys.command, m.VelocityCommand, lambda c, t: got.append(c))
@@ -243,8 +239,9 @@ def test_a_vehicle_cannot_command_another_and_the_other_flies_on(fleet_secured):
 
 def test_the_ground_station_serves_perception_to_every_vehicle_and_commands_none(
         fleet_secured):
-    ground = fleet_login(fleet_secured, "ground", "uav1")
-    planners = {v: fleet_login(fleet_secured, f"{v}-planner", v) for v in ("uav1", "uav2")}
+    ground = login(fleet_secured, "ground", vehicle_id="uav1")
+    planners = {v: login(fleet_secured, f"{v}-planner", vehicle_id=v)
+                for v in ("uav1", "uav2")}
     occ: dict[str, list] = {"uav1": [], "uav2": []}
     commands: list = []
     sample = m.SectorOccupancy(1, 1, "camera", 1.57, (1.0,) + (0.0,) * 8, (False,) * 9,
