@@ -282,9 +282,14 @@ class ObstacleMemory:
         (``CARVE_PAST_M``): a mover's old places, a point an estimate's error misplaced.
         The camera's points stay: what the camera alone sees (a pane, a limb off the scan
         plane) the lidar sees past by nature."""
-        for i, p in enumerate(self.profiles):
-            if p.stamp_ns >= scan.stamp_ns or p.source != "lidar" or not len(p.points_xy):
-                continue
-            gone = seen_past_m(scan, p.points_xy, CARVE_SPREAD_BINS) >= CARVE_PAST_M
+        older = [i for i, p in enumerate(self.profiles) if p.stamp_ns < scan.stamp_ns and
+                 p.source == "lidar" and len(p.points_xy)]
+        if not older:
+            return
+        # all their points at once (per point: the same figures as one profile at a time)
+        pts = np.concatenate([self.profiles[i].points_xy for i in older])
+        gone_all = seen_past_m(scan, pts, CARVE_SPREAD_BINS) >= CARVE_PAST_M
+        cuts = np.cumsum([len(self.profiles[i].points_xy) for i in older])[:-1]
+        for i, gone in zip(older, np.split(gone_all, cuts), strict=True):
             if gone.any():
-                self.profiles[i] = p.keep(~gone)
+                self.profiles[i] = self.profiles[i].keep(~gone)

@@ -22,6 +22,7 @@ where it will be.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,6 +66,15 @@ class Track:
                               float(np.hypot(*self.velocity_xy)) >= MOVING_M_S)
 
 
+def median(x: np.ndarray) -> float:
+    """``np.median`` of a short 1-D array to the same bit, without its overhead."""
+    s = np.sort(x)
+    n = len(s)
+    if math.isnan(s[-1]):  # NaN sorts last; np.median gives NaN
+        return math.nan
+    return float(s[n // 2]) if n % 2 else (float(s[n // 2 - 1]) + float(s[n // 2])) / 2.0
+
+
 def segments(points_xy: np.ndarray) -> list[np.ndarray]:
     """A scan's returns (in bearing order) cut where neighbours lie ``CLUSTER_M`` apart."""
     if not len(points_xy):
@@ -103,22 +113,33 @@ class Movers:
         self._forget_traffic(scan.stamp_ns)
         base = [p for p in older if scan.stamp_ns - p.stamp_ns >= COMPARE_AFTER_S * 1e9 and
                 np.hypot(*(p.origin_xy - scan.origin_xy)) <= COMPARE_WITHIN_M]
-        taken: set[int] = set()
+        found = []  # (centre, radius, range) of each segment that could be a mover
+        insides = []
         for seg in segments(scan.points_xy):
+            if len(seg) < MIN_POINTS:
+                continue
             centre = seg.mean(axis=0)
             radius = float(np.hypot(*(seg - centre).T).max())
             rng = float(np.hypot(*(centre - scan.origin_xy)))
-            if len(seg) < MIN_POINTS or radius > MAX_RADIUS_M or rng > MOVER_RANGE_M:
+            if radius > MAX_RADIUS_M or rng > MOVER_RANGE_M:
                 continue
+            found.append((centre, radius, rng))
             # its inside (halfway to its centre): a static surface's inside is solid, a
             # mover's was free space before it moved in
-            inside = centre + 0.5 * (seg - centre)
-            moved = bool(base) and float(np.median(np.max(
-                [seen_past_m(b, inside, 1) for b in base], axis=0))) >= \
-                APPEARED_M + APPEARED_PER_M * rng
+            insides.append(centre + 0.5 * (seg - centre))
+        if not found:
+            return
+        moved = [False] * len(found)
+        if base:  # every inside against each older scan at once: the same figures per point
+            past = np.max([seen_past_m(b, np.concatenate(insides), 1) for b in base], axis=0)
+            cuts = np.cumsum([len(x) for x in insides])[:-1]
+            moved = [median(p) >= APPEARED_M + APPEARED_PER_M * rng
+                     for p, (_, _, rng) in zip(np.split(past, cuts), found, strict=True)]
+        taken: set[int] = set()
+        for (centre, radius, _), seen_moved in zip(found, moved, strict=True):
             best = self._match(centre, scan.stamp_ns, taken)
             if best is None:
-                if moved:  # a new track only for what is seen to move
+                if seen_moved:  # a new track only for what is seen to move
                     self.tracks.append(Track(centre, np.zeros(2), radius, scan.stamp_ns,
                                              moved=1))
                     taken.add(len(self.tracks) - 1)
@@ -131,7 +152,7 @@ class Movers:
                     SMOOTHING * measured + (1 - SMOOTHING) * t.velocity_xy
             t.position_xy, t.radius_m, t.stamp_ns = centre, max(radius, 0.2), scan.stamp_ns
             t.updates += 1
-            t.moved += int(moved)
+            t.moved += int(seen_moved)
             taken.add(best)
 
     def _match(self, centre: np.ndarray, stamp_ns: int, taken: set[int]) -> int | None:
