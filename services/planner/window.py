@@ -327,7 +327,11 @@ class DynamicWindow:
         if not len(pts) or not len(crawl):
             return ok
         d0 = float(d_pts.min())
-        d_traj = np.linalg.norm(traj[crawl, :, None, :] - pts[None, None], axis=-1).min(axis=2)
+        # the nearest return's squared distance, then its root: the figures of
+        # np.linalg.norm, without a root per pair
+        dx = traj[crawl, :, 0, None] - pts[None, None, :, 0]
+        dy = traj[crawl, :, 1, None] - pts[None, None, :, 1]
+        d_traj = np.sqrt((dx * dx + dy * dy).min(axis=2))
         ok[crawl] = (d_traj.min(axis=1) >= d0 - 1e-3) & (d_traj[:, -1] >= d0 + WAY_OUT_GAIN_M)
         return ok
 
