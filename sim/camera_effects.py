@@ -53,6 +53,44 @@ def motion_field_px_s(depth_m: np.ndarray, focal: float, v_cam: np.ndarray,
     return focal * (dx - x * dz), focal * (dy - y * dz)
 
 
+def blur_samples(du: np.ndarray, dv: np.ndarray, exposure_s: float) -> int:
+    """Copies to average over the exposure: one per pixel the fastest image motion (its
+    99th percentile, so a few wild pixels do not set it) moves, 2 to
+    ``BLUR_SAMPLES_MAX``."""
+    speed_sq = du * du + dv * dv
+    return _samples_bracketed(speed_sq, exposure_s) or _samples_exact(du, dv, exposure_s)
+
+
+def _samples_exact(du: np.ndarray, dv: np.ndarray, exposure_s: float) -> int:
+    longest_px = float(np.percentile(np.hypot(du, dv), 99)) * exposure_s
+    return int(min(BLUR_SAMPLES_MAX, max(2, math.ceil(longest_px))))
+
+
+BRACKET_REL = 1e-6  # squared speeds this near a threshold leave it to the exact count
+
+
+def _samples_bracketed(speed_sq: np.ndarray, exposure_s: float) -> int | None:
+    """:func:`_samples_exact`'s answer from counts of the pixels above each step's speed
+    (the percentile lies between two neighbouring order statistics, so counts above a
+    threshold place it) without the percentile's sort and a root per pixel; None where
+    a count cannot tell, rounding included."""
+    n = speed_sq.size
+    i = math.floor(0.99 * (n - 1))
+    lo, hi = max(i - 1, 0), min(i + 2, n - 1)  # the percentile's order statistics within
+    samples = 2
+    for k in range(2, BLUR_SAMPLES_MAX):  # ceil(longest) > k: one more copy
+        c_sq = (k / exposure_s) ** 2
+        above_surely = int(np.count_nonzero(speed_sq > c_sq * (1 + BRACKET_REL)))
+        above_maybe = int(np.count_nonzero(speed_sq > c_sq * (1 - BRACKET_REL)))
+        if above_surely >= n - lo:  # even the lower statistic is above: faster than k
+            samples = k + 1
+        elif above_maybe <= n - 1 - hi:  # even the upper one is below: done
+            return samples
+        else:
+            return None
+    return samples
+
+
 class LightField:
     """Sun and shade: the light at a point of the ground, 1 +- ``contrast``."""
 
@@ -108,9 +146,7 @@ class WebcamEffects:
         gx, gy = self._grid
         row_s = ((np.arange(h, dtype=np.float32) / max(h - 1, 1)) - 0.5)[:, None] * \
             np.float32(self.readout_s)
-        longest_px = float(np.percentile(np.hypot(du, dv), 99)) * self.exposure_s
-        n = 1 if not self.exposure_s else int(min(BLUR_SAMPLES_MAX,
-                                                  max(2, math.ceil(longest_px))))
+        n = 1 if not self.exposure_s else blur_samples(du, dv, self.exposure_s)
         offsets = [0.0] if n == 1 else np.linspace(-0.5, 0.5, n) * self.exposure_s
         acc = np.zeros(gray.shape, np.float32)
         src = gray.astype(np.float32)

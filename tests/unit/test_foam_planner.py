@@ -548,3 +548,14 @@ def test_a_vehicle_gives_way_to_the_ids_before_its_own():
     assert gives_way("uav2", "uav1") and gives_way("uav3", "uav2")
     assert not gives_way("uav1", "uav2") and not gives_way("uav1", "uav1")
     assert gives_way("uav10", "uav9")  # by number, not by letter
+
+
+def test_the_movers_median_is_numpys():
+    from services.planner.movers import median
+    rng = np.random.default_rng(3)
+    for n in range(1, 30):
+        for _ in range(50):
+            x = rng.normal(size=n) * 10 ** rng.uniform(-3, 3)
+            assert median(x) == float(np.median(x))
+    assert math.isnan(median(np.array([1.0, math.nan, 2.0])))
+    assert median(np.array([math.inf, 1.0])) == math.inf
