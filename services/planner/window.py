@@ -378,13 +378,15 @@ class DynamicWindow:
 
 def _visible(traj: np.ndarray, profiles: Sequence[Profile]) -> np.ndarray:
     """Per trajectory point: inside what one of ``profiles`` saw free (the newest first)."""
-    visible = np.zeros(traj.shape[:2], bool)
+    visible = np.zeros(traj.shape[0] * traj.shape[1], bool)
+    todo = np.arange(visible.size)  # the points no profile has seen free yet
+    x, y = traj[..., 0].ravel(), traj[..., 1].ravel()
     for p in reversed(profiles):
-        todo = ~visible
-        if not todo.any():
+        if not len(todo):
             break
-        rel = traj[todo] - p.origin_xy
-        rng = np.hypot(rel[:, 0], rel[:, 1])
-        b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - p.yaw_rad, p.seen_m.size)
-        visible[todo] = rng <= p.seen_m[b]
-    return visible
+        rx, ry = x[todo] - p.origin_xy[0], y[todo] - p.origin_xy[1]
+        b = polar_bin(np.arctan2(ry, rx) - p.yaw_rad, p.seen_m.size)
+        seen = np.hypot(rx, ry) <= p.seen_m[b]
+        visible[todo[seen]] = True
+        todo = todo[~seen]
+    return visible.reshape(traj.shape[:2])
