@@ -57,8 +57,8 @@ def blur_samples(du: np.ndarray, dv: np.ndarray, exposure_s: float) -> int:
     """Copies to average over the exposure: one per pixel the fastest image motion (its
     99th percentile, so a few wild pixels do not set it) moves, 2 to
     ``BLUR_SAMPLES_MAX``."""
-    speed_sq = du * du + dv * dv
-    return _samples_bracketed(speed_sq, exposure_s) or _samples_exact(du, dv, exposure_s)
+    n = _samples_bracketed(du * du + dv * dv, exposure_s)
+    return _samples_exact(du, dv, exposure_s) if n is None else n
 
 
 def _samples_exact(du: np.ndarray, dv: np.ndarray, exposure_s: float) -> int:
