@@ -118,7 +118,9 @@ def corridor_free_distance(dirs: np.ndarray, px: np.ndarray, py: np.ndarray,
     # a point the disc moves away from (along <= 0) never stops it, even one already
     # inside the disc: otherwise a tree within the half-width blocks every heading
     hits = (lateral < hw) & (along > 0)
-    contact = along - np.sqrt(np.maximum(hw * hw - lateral * lateral, 0.0))
-    per_ray = np.where(hits, contact, np.inf).min(axis=1)
+    contact = np.full(along.shape, np.inf)  # the root only where the disc meets a point
+    lat = lateral[hits]
+    contact[hits] = along[hits] - np.sqrt(np.maximum(hw * hw - lat * lat, 0.0))
+    per_ray = contact.min(axis=1)
     per_sector = np.minimum(np.minimum(per_ray[0:-1:2], per_ray[1::2]), per_ray[2::2])
     return np.maximum(per_sector, 0.0)

@@ -164,7 +164,7 @@ class LidarCore:
         horizontal = np.hypot(hx, hy)
         flat = r * horizontal
         cos_h, sin_h = hx / horizontal, hy / horizontal
-        if hx is not cos_a:
+        if hx is not cos_a and motion is None:  # (a de-skewed scan is binned below)
             polar_index = polar_bin(np.arctan2(sin_h, cos_h), POLAR_BINS)
         # ... one tilted up sees free space at the flight height only until it has climbed
         # past what stands there (beyond, it passes over the trunks), one tilted down only
