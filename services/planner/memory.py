@@ -64,8 +64,9 @@ class DistanceField:
         free = np.full((n, n), 255, np.uint8)
         if len(points_xy):
             ij = np.floor((points_xy - self.origin) / GRID_RES_M).astype(np.int64)
-            inside = ((ij >= 0) & (ij < n)).all(axis=1)
-            free[ij[inside, 1], ij[inside, 0]] = 0  # rows are y
+            i, j = ij[:, 0], ij[:, 1]
+            inside = (i >= 0) & (i < n) & (j >= 0) & (j < n)
+            free.ravel()[j[inside] * n + i[inside]] = 0  # rows are y
         self.empty = bool(free.all())
         if self.empty:
             self.dist = np.full((n, n), np.inf, np.float32)
