@@ -51,11 +51,10 @@ def wavefront_course(field: DistanceField, pos: np.ndarray, goal: np.ndarray,
              (1, 1, diag), (1, -1, diag), (-1, 1, diag), (-1, -1, diag)]
     for _ in range(4 * n):
         new = cost.copy()
-        for di, dj, c in steps:
-            shifted = np.full((n, n), np.inf)
+        for di, dj, c in steps:  # each cell from its neighbour (di, dj) away, if cheaper
             src = cost[max(di, 0): n + min(di, 0), max(dj, 0): n + min(dj, 0)]
-            shifted[max(-di, 0): n + min(-di, 0), max(-dj, 0): n + min(-dj, 0)] = src + c
-            np.minimum(new, shifted, out=new)
+            dst = new[max(-di, 0): n + min(-di, 0), max(-dj, 0): n + min(-dj, 0)]
+            np.minimum(dst, src + c, out=dst)
         new[~free] = np.inf
         if np.array_equal(new, cost):
             break
