@@ -283,14 +283,14 @@ class ObstacleMemory:
         (``CARVE_PAST_M``): a mover's old places, a point an estimate's error misplaced.
         The camera's points stay: what the camera alone sees (a pane, a limb off the scan
         plane) the lidar sees past by nature."""
-        older = [i for i, p in enumerate(self.profiles) if p.stamp_ns < scan.stamp_ns and
-                 p.source == "lidar" and len(p.points_xy)]
+        older = [(i, p) for i, p in enumerate(self.profiles) if p.stamp_ns < scan.stamp_ns
+                 and p.source == "lidar" and len(p.points_xy)]
         if not older:
             return
         # all their points at once (per point: the same figures as one profile at a time)
-        pts = np.concatenate([self.profiles[i].points_xy for i in older])
-        gone_all = seen_past_m(scan, pts, CARVE_SPREAD_BINS) >= CARVE_PAST_M
-        cuts = np.cumsum([len(self.profiles[i].points_xy) for i in older])[:-1]
-        for i, gone in zip(older, np.split(gone_all, cuts), strict=True):
+        gone_all = seen_past_m(scan, np.concatenate([p.points_xy for _, p in older]),
+                               CARVE_SPREAD_BINS) >= CARVE_PAST_M
+        cuts = np.cumsum([len(p.points_xy) for _, p in older])[:-1]
+        for (i, p), gone in zip(older, np.split(gone_all, cuts), strict=True):
             if gone.any():
-                self.profiles[i] = self.profiles[i].keep(~gone)
+                self.profiles[i] = p.keep(~gone)

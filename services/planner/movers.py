@@ -131,7 +131,8 @@ class Movers:
             return
         moved = [False] * len(found)
         if base:  # every inside against each older scan at once: the same figures per point
-            past = np.max([seen_past_m(b, np.concatenate(insides), 1) for b in base], axis=0)
+            pts = np.concatenate(insides)
+            past = np.max([seen_past_m(b, pts, 1) for b in base], axis=0)
             cuts = np.cumsum([len(x) for x in insides])[:-1]
             moved = [median(p) >= APPEARED_M + APPEARED_PER_M * rng
                      for p, (_, _, rng) in zip(np.split(past, cuts), found, strict=True)]
