@@ -57,7 +57,9 @@ def test_two_vehicles_swap_places_through_the_forest(router_endpoint, tmp_path):
 
 def test_a_vehicle_that_loses_its_planner_holds_and_the_other_flies_on(router_endpoint,
                                                                         tmp_path):
-    # GIVEN both vehicles' services, and uav2's planner stopped a few seconds in
+    # GIVEN both vehicles' services, and uav1's planner stopped a few seconds in: it holds
+    # on the line uav2 flies, and uav2 gives way to uav1 (a vehicle with the right of way
+    # has only its sensors for one that stopped in its way: docs/fleet.md)
     with Procs(router_endpoint, tmp_path, [*LIDAR_ONLY, "sim.t_max_s=20"]) as procs:
         for vid in VIDS:
             for name in ("lidar", "planner"):
@@ -65,19 +67,19 @@ def test_a_vehicle_that_loses_its_planner_holds_and_the_other_flies_on(router_en
 
         sim_log = tmp_path / "sim.log"
 
-        def kill_uav2_planner() -> None:
+        def kill_uav1_planner() -> None:
             wait_for(lambda: sim_log.exists() and "waiting -> flying" in sim_log.read_text(),
                      60)
             time.sleep(3.0)
-            procs.stop("planner-uav2")
+            procs.stop("planner-uav1")
 
-        record = fly(procs, tmp_path / "result.json", during=kill_uav2_planner)
+        record = fly(procs, tmp_path / "result.json", during=kill_uav1_planner)
     vehicles = {v["vehicle_id"]: v for v in record["vehicles"]}
-    # THEN uav1 reaches its goal; uav2 stops where it was (no command: the sim's
+    # THEN uav2 reaches its goal; uav1 stops where it was (no command: the sim's
     # autopilot holds) and times out, and nobody collides
-    assert vehicles["uav1"]["result"]["outcome"] == "success"
-    assert vehicles["uav2"]["result"]["outcome"] == "timeout"
-    track = vehicles["uav2"]["trajectory"]
+    assert vehicles["uav2"]["result"]["outcome"] == "success"
+    assert vehicles["uav1"]["result"]["outcome"] == "timeout"
+    track = vehicles["uav1"]["trajectory"]
     assert max(abs(row[4]) for row in track[-30:]) < 0.3  # hovering at the end
 
 
