@@ -109,8 +109,8 @@ def run_fleet(fleet: Fleet, pipelines: list[Pipeline]) -> list[EpisodeResult]:
         for p, ep in zip(pipelines, fleet.episodes, strict=True):
             if not ep.outcome:
                 for vid, s in states:
-                    if gives_way(p.keys.vid, vid):
-                        p.planner.note_traffic(vid, s)
+                    if vid != p.keys.vid:
+                        p.planner.note_traffic(vid, s, gives_way(p.keys.vid, vid))
                 p.decide(ep)
         if fleet.advance():
             return [p.finish(ep) for p, ep in zip(pipelines, fleet.episodes, strict=True)]

@@ -106,10 +106,12 @@ class PlannerCore:
         self._failsafe_sent = False
         self._forget_memory()
 
-    def note_traffic(self, vid: str, state: VehicleState) -> None:
-        """Another vehicle's state (``planner.traffic``): foam flies around it."""
+    def note_traffic(self, vid: str, state: VehicleState, right_of_way: bool) -> None:
+        """Another vehicle's state (``planner.traffic``): foam flies around it, always if
+        it has the ``right_of_way`` over this vehicle, else while it hovers or has not
+        given way."""
         if self.cfg.traffic and self.cfg.mode == "foam":
-            self.window.note_traffic(vid, state)
+            self.window.note_traffic(vid, state, right_of_way)
 
     def set_world(self, world: WorldGeometry) -> None:
         """The sim's world, which only the oracle reads."""

@@ -113,6 +113,11 @@ class PoseHistory:
         return self._steps.filtered(xy)
 
     @property
+    def velocity_xy(self) -> tuple[float, float]:
+        """The newest state's velocity."""
+        return self._velocity[0], self._velocity[1]
+
+    @property
     def newest(self) -> tuple[int, float, float, float] | None:
         """(stamp, x, y, yaw) of the newest pose."""
         return self._poses[-1] if self._poses else None

@@ -45,6 +45,9 @@ CONFIRM_UPDATES = 2  # updates at which it was seen to have moved
 MOVING_M_S = 0.5
 FORGET_S = 0.6
 TRAFFIC_TIMEOUT_S = 0.5  # another vehicle's own state older than this is not flown around
+HOVER_M_S = 0.5  # a vehicle this slow is flown around by all, right of way or not ...
+GIVE_WAY_BY_S = 2.0  # ... and one that has not given way this long before the two meet
+GIVE_WAY_M = 0.6  # (their centres this near at their velocities: two radii, they touch)
 
 
 @dataclass
@@ -56,6 +59,8 @@ class Track:
     updates: int = 1
     moved: int = 0  # updates at which its segment had moved
     known: bool = False  # another vehicle of the fleet, where its own state says it is
+    avoided: bool = True  # (known) flown around: it has the right of way over this
+    # vehicle, hovers, or has not given way
 
     def at(self, t_ns: int) -> np.ndarray:
         return self.position_xy + self.velocity_xy * ((t_ns - self.stamp_ns) / 1e9)
@@ -73,6 +78,14 @@ def median(x: np.ndarray) -> float:
     if math.isnan(s[-1]):  # NaN sorts last; np.median gives NaN
         return math.nan
     return float(s[n // 2]) if n % 2 else (float(s[n // 2 - 1]) + float(s[n // 2])) / 2.0
+
+
+def meets(rel_xy: np.ndarray, rel_v: np.ndarray) -> bool:
+    """Whether two vehicles ``rel_xy`` apart, closing at ``rel_v``, come within
+    ``GIVE_WAY_M`` of each other in the next ``GIVE_WAY_BY_S`` at these velocities."""
+    vv = float(rel_v @ rel_v)
+    t_s = min(max(-float(rel_xy @ rel_v) / vv, 0.0), GIVE_WAY_BY_S) if vv > 0 else 0.0
+    return float(np.hypot(*(rel_xy + rel_v * t_s))) < GIVE_WAY_M
 
 
 def segments(points_xy: np.ndarray) -> list[np.ndarray]:
@@ -95,12 +108,25 @@ class Movers:
     def __init__(self) -> None:
         self.tracks: list[Track] = []
         self.traffic: dict[str, Track] = {}
+        self._not_given_way: set[str] = set()  # vehicles that should have, until they part
 
     def note_traffic(self, vid: str, xy: np.ndarray, velocity_xy: np.ndarray,
-                     radius_m: float, stamp_ns: int) -> None:
-        """Vehicle ``vid`` at ``xy`` (the memory's frame) with its velocity at ``stamp_ns``."""
-        self.traffic[vid] = Track(np.asarray(xy, float), np.asarray(velocity_xy, float),
-                                  radius_m, stamp_ns, known=True)
+                     radius_m: float, stamp_ns: int, right_of_way: bool = True,
+                     own: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Vehicle ``vid`` at ``xy`` (the memory's frame) with its velocity at ``stamp_ns``;
+        ``right_of_way``: this vehicle gives way to it; ``own``: this vehicle's position
+        and velocity, against which one without the right of way is judged."""
+        xy, velocity_xy = np.asarray(xy, float), np.asarray(velocity_xy, float)
+        avoided = right_of_way or float(np.hypot(*velocity_xy)) < HOVER_M_S
+        if not avoided and own is not None:
+            rel_xy, rel_v = xy - own[0], velocity_xy - own[1]
+            if float(rel_xy @ rel_v) >= 0:  # apart or parting: it gave way, or they passed
+                self._not_given_way.discard(vid)
+            elif meets(rel_xy, rel_v):  # avoided from now until they part
+                self._not_given_way.add(vid)
+            avoided = vid in self._not_given_way
+        self.traffic[vid] = Track(xy, velocity_xy, radius_m, stamp_ns, known=True,
+                                  avoided=avoided)
         self._forget_traffic(stamp_ns)
 
     def _forget_traffic(self, now_ns: int) -> None:
@@ -169,7 +195,11 @@ class Movers:
 
     @property
     def moving(self) -> list[Track]:
-        return [t for t in self.tracks if t.moving] + list(self.traffic.values())
+        """What is flown around as moving: the confirmed movers, and the vehicles this one
+        gives way to, hovers or has not given way (a vehicle whose planner is gone flies on
+        for a second, then holds where it is)."""
+        return [t for t in self.tracks if t.moving] + \
+            [t for t in self.traffic.values() if t.avoided]
 
     def clearance(self, traj: np.ndarray, times_ns: np.ndarray) -> np.ndarray:
         """Per trajectory (C, K, 2) sampled at ``times_ns`` (C, K): the least distance to

@@ -46,7 +46,7 @@ class PlannerService(Service):
         if c.planner.traffic and c.planner.mode == "foam":
             # the vehicle's own state is on the same expression: skipped undecoded
             self.bus.subscribe_each(self.keys.traffic, m.VehicleState, self._on_traffic,
-                                    lambda key: gives_way(self.keys.vid, vehicle_of(key)))
+                                    lambda key: vehicle_of(key) != self.keys.vid)
         # the sim in lockstep names the occupancies each state's decision must see
         self.lockstep: Latest[m.LockstepTick] = self.bus.latest(self.keys.lockstep_tick,
                                                                 m.LockstepTick)
@@ -70,7 +70,7 @@ class PlannerService(Service):
         with self._traffic_lock:
             traffic, self.traffic = self.traffic, {}
         for vid, state in traffic.items():
-            self.core.note_traffic(vid, state)
+            self.core.note_traffic(vid, state, gives_way(self.keys.vid, vid))
 
     def tick(self) -> None:
         self.wake.wait(WATCHDOG_S)

@@ -154,12 +154,18 @@ class DynamicWindow:
     def note_state(self, state: VehicleState) -> None:
         self.memory.poses.note(state)
 
-    def note_traffic(self, vid: str, state: VehicleState) -> None:
+    def note_traffic(self, vid: str, state: VehicleState, right_of_way: bool) -> None:
         """Another vehicle's own state: flown around as a mover of this airframe's radius
-        and ``TRAFFIC_MARGIN_M`` more (it steers too: its velocity now is a short guess)."""
-        self.memory.movers.note_traffic(vid, self.memory.poses.to_memory(
-            state.position_enu_m[:2]), np.array(state.velocity_enu_m_s[:2]),
-            self.radius + TRAFFIC_MARGIN_M, state.stamp_ns)
+        and ``TRAFFIC_MARGIN_M`` more (it steers too: its velocity now is a short guess);
+        one without ``right_of_way`` over this vehicle only while it hovers or has not
+        given way (:func:`~services.planner.movers.meets`)."""
+        poses = self.memory.poses
+        own = None if poses.newest is None else (np.array(poses.newest[1:3]),
+                                                 np.array(poses.velocity_xy))
+        self.memory.movers.note_traffic(vid, poses.to_memory(state.position_enu_m[:2]),
+                                        np.array(state.velocity_enu_m_s[:2]),
+                                        self.radius + TRAFFIC_MARGIN_M, state.stamp_ns,
+                                        right_of_way, own)
 
     def plan(self, now_ns: int, state: VehicleState, profiles: Sequence[SectorOccupancy],
              p_fused: np.ndarray, blind: np.ndarray, cruise_m_s: float, cap_m_s: float,

@@ -55,11 +55,13 @@ def test_two_vehicles_swap_places_through_the_forest(router_endpoint, tmp_path):
         assert "Traceback" not in procs.log(f"planner-{vid}")
 
 
+@pytest.mark.parametrize("lost, other", [("uav1", "uav2"), ("uav2", "uav1")])
 def test_a_vehicle_that_loses_its_planner_holds_and_the_other_flies_on(router_endpoint,
-                                                                        tmp_path):
-    # GIVEN both vehicles' services, and uav1's planner stopped a few seconds in: it holds
-    # on the line uav2 flies, and uav2 gives way to uav1 (a vehicle with the right of way
-    # has only its sensors for one that stopped in its way: docs/fleet.md)
+                                                                        tmp_path, lost,
+                                                                        other):
+    # GIVEN both vehicles' services, and one planner stopped a few seconds in: that vehicle
+    # holds on the line the other flies; uav2 gives way to uav1, and uav1, with the right
+    # of way, flies around a uav2 that hovers
     with Procs(router_endpoint, tmp_path, [*LIDAR_ONLY, "sim.t_max_s=20"]) as procs:
         for vid in VIDS:
             for name in ("lidar", "planner"):
@@ -67,19 +69,19 @@ def test_a_vehicle_that_loses_its_planner_holds_and_the_other_flies_on(router_en
 
         sim_log = tmp_path / "sim.log"
 
-        def kill_uav1_planner() -> None:
+        def stop_planner() -> None:
             wait_for(lambda: sim_log.exists() and "waiting -> flying" in sim_log.read_text(),
                      60)
             time.sleep(3.0)
-            procs.stop("planner-uav1")
+            procs.stop(f"planner-{lost}")
 
-        record = fly(procs, tmp_path / "result.json", during=kill_uav1_planner)
+        record = fly(procs, tmp_path / "result.json", during=stop_planner)
     vehicles = {v["vehicle_id"]: v for v in record["vehicles"]}
-    # THEN uav2 reaches its goal; uav1 stops where it was (no command: the sim's
-    # autopilot holds) and times out, and nobody collides
-    assert vehicles["uav2"]["result"]["outcome"] == "success"
-    assert vehicles["uav1"]["result"]["outcome"] == "timeout"
-    track = vehicles["uav1"]["trajectory"]
+    # THEN the other reaches its goal; the lost one stops where it was (no command: the
+    # sim's autopilot holds) and times out, and nobody collides
+    assert vehicles[other]["result"]["outcome"] == "success"
+    assert vehicles[lost]["result"]["outcome"] == "timeout"
+    track = vehicles[lost]["trajectory"]
     assert max(abs(row[4]) for row in track[-30:]) < 0.3  # hovering at the end
 
 

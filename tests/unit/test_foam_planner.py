@@ -530,15 +530,55 @@ def test_another_vehicle_is_kept_clear_of_where_it_will_be():
     assert list(movers.traffic) == ["uav3"]
 
 
+def test_a_vehicle_with_the_right_of_way_flies_around_one_that_hovers():
+    from services.planner.movers import Movers
+
+    movers = Movers()
+    # uav2 (no right of way over this vehicle) crossing at 4 m/s: left to give way
+    movers.note_traffic("uav2", np.array([10.0, 0.0]), np.array([0.0, 4.0]), 0.3, 0,
+                        right_of_way=False)
+    assert movers.moving == []
+    # the same uav2 hovering (its planner gone: it holds): flown around like the others
+    movers.note_traffic("uav2", np.array([10.0, 0.0]), np.array([0.0, 0.1]), 0.3, 0,
+                        right_of_way=False)
+    assert [t.known for t in movers.moving] == [True]
+    # where it will be in 1 s: (10, 0.1)
+    assert movers.clearance(np.array([[[10.0, 0.5]]]), np.array([[1.0e9]]))[0] == \
+        pytest.approx(0.4 - 0.3)
+
+
+def test_a_vehicle_with_the_right_of_way_flies_around_one_that_has_not_given_way():
+    from services.planner.movers import Movers
+
+    movers = Movers()
+    own = (np.zeros(2), np.array([4.5, 0.0]))
+
+    def uav2(x: float, vx: float, vy: float = 0.0, y: float = 0.0) -> bool:
+        movers.note_traffic("uav2", np.array([x, y]), np.array([vx, vy]), 0.3, 0,
+                            right_of_way=False, own=own)
+        return bool(movers.moving)
+
+    # head on, 20 m apart at 9 m/s closing: over 2 s away, still time for it to give way
+    assert not uav2(20.0, -4.5)
+    # 12 m apart, still head on: it has not given way; flown around from now ...
+    assert uav2(12.0, -4.5)
+    # ... though it turns aside late, until the two part
+    assert uav2(8.0, -4.5, 2.0)
+    assert not uav2(-1.0, -4.5, 2.0)
+    # one passing wide, and one that gave way in time, are left to their own way
+    movers = Movers()
+    assert not uav2(12.0, -4.5, 2.5) and not uav2(3.0, 0.0, 4.0, y=2.0)
+
+
 def test_traffic_off_ignores_other_vehicles():
     cfg = load_config(overrides=["planner.traffic=false"], env={})
     p = PlannerCore(cfg.planner, M, FOV)
     p.note_traffic("uav2", VehicleState(0, 0, (5.0, 0.0, 2.0), (0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
-                                        0.0, True, "OFFBOARD"))
+                                        0.0, True, "OFFBOARD"), True)
     assert not p.window.memory.movers.traffic
     on = PlannerCore(load_config(env={}).planner, M, FOV)
     on.note_traffic("uav2", VehicleState(0, 0, (5.0, 0.0, 2.0), (0.0, 0.0, 0.0), 0.0, 0.0,
-                                         0.0, 0.0, True, "OFFBOARD"))
+                                         0.0, 0.0, True, "OFFBOARD"), True)
     assert list(on.window.memory.movers.traffic) == ["uav2"]
 
 
