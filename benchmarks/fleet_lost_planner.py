@@ -23,7 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from foam_cli.evaluate import parse_seeds
-from foam_common.config import FoamConfig, load_config, planner_preset
+from foam_common.config import ConfigError, FoamConfig, load_config, planner_preset
 from foam_common.keys import vehicle_ids
 from sim.episode import Episode
 from sim.evaluation import sensors_used
@@ -82,8 +82,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.lost not in vehicle_ids(args.vehicles):
         raise SystemExit(f"fleet_lost_planner.py: --lost {args.lost} is not one of "
                          f"{', '.join(vehicle_ids(args.vehicles))}")
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ConfigError as exc:
+        raise SystemExit(f"fleet_lost_planner.py: {exc}") from None
     rows = []
-    for seed in parse_seeds(args.seeds):
+    for seed in seeds:
         rows.append(fly(args.vehicles, args.lost, seed, args.planner))
         print(json.dumps(rows[-1]), flush=True)
     hits = sum(r["outcome"] == "vehicle-collision" for r in rows)
