@@ -10,7 +10,8 @@ command, flies on with its last for the autopilot's setpoint timeout and then ho
 it is, as over the services when its planner process dies. With two vehicles the lost
 one holds on the other's line. Reports per seed the fleet's outcome (``timeout``: the
 lost vehicle never arrives, the others did; a ``vehicle-collision`` is what this
-measures) and the closest two vehicles came.
+measures) and the closest two vehicles came. ``PYTHONPATH=<another checkout>`` flies that
+checkout's planner and sim instead (``git worktree add /tmp/before <commit>``).
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# appended, not first: PYTHONPATH=<another checkout> flies that checkout's code
+sys.path.append(str(Path(__file__).resolve().parents[1]))
 
 from foam_cli.evaluate import parse_seeds
 from foam_common.config import ConfigError, FoamConfig, load_config, planner_preset
