@@ -119,6 +119,7 @@ class CameraCore:
         self._point = np.full((0, 3), np.nan)
         self._agree = np.empty(0, np.int32)
         self._live = np.empty(0, np.int64)  # tracks used in the current frame
+        self._replenish_in: np.ndarray | None = None  # the frame to detect new corners in
         # per frame, newest last: the camera's rotation to ENU and its position (NaN: the
         # frame had no pose)
         self._cam_r: deque[np.ndarray] = deque(maxlen=self._n_hist)
@@ -214,26 +215,36 @@ class CameraCore:
             self._tracks = np.concatenate([self._tracks[:, 1:], nxt[:, None]], axis=1)[ok]
             self._age = np.minimum(self._age[ok] + 1, n_hist - 1)
             self._point, self._agree = self._point[ok], self._agree[ok]
-        want = cfg.max_corners
         if (self._frame_index % REPLENISH_EVERY_FRAMES == 0
-                or len(self._tracks) < REPLENISH_BELOW_FRACTION * want):
-            mask = None
-            if len(self._tracks):
-                mask = np.full(frame.shape, 255, np.uint8)
-                for u, v in self._tracks[:, -1].astype(np.int32):
-                    cv2.circle(mask, (int(u), int(v)), int(cfg.min_distance_px), 0, -1)
-            new = self._detect(frame, mask, max(0, want - len(self._tracks)))
-            if len(new):
-                hist = np.repeat(new[:, None, :], n_hist, axis=1)
-                self._tracks = np.concatenate([self._tracks, hist.astype(np.float32)])
-                self._age = np.concatenate([self._age, np.zeros(len(new), np.int32)])
-                self._point = np.concatenate([self._point, np.full((len(new), 3), np.nan)])
-                self._agree = np.concatenate([self._agree, np.zeros(len(new), np.int32)])
+                or len(self._tracks) < REPLENISH_BELOW_FRACTION * cfg.max_corners):
+            self._replenish_in = frame
         self._live = np.flatnonzero(self._age > 0)
         pts = self._tracks[self._live, -1]
         age = np.minimum(self._age[self._live], cfg.flow_frames)  # eq. 1's span
         first = self._tracks[self._live, n_hist - 1 - age]  # position `age` frames ago
         return pts, (pts - first) / age[:, None]
+
+    def replenish(self) -> None:
+        """Detect new corners in the last frame where its tracks ran short or it was their
+        turn. They have no flow before the next frame, so the frame's occupancy never
+        needs them: a service calls this after publishing it, off the image -> command
+        path, and ``process`` does it first if nobody did."""
+        frame, self._replenish_in = self._replenish_in, None
+        if frame is None:
+            return
+        cfg = self.cfg
+        mask = None
+        if len(self._tracks):
+            mask = np.full(frame.shape, 255, np.uint8)
+            for u, v in self._tracks[:, -1].astype(np.int32):
+                cv2.circle(mask, (int(u), int(v)), int(cfg.min_distance_px), 0, -1)
+        new = self._detect(frame, mask, max(0, cfg.max_corners - len(self._tracks)))
+        if len(new):
+            hist = np.repeat(new[:, None, :], self._n_hist, axis=1)
+            self._tracks = np.concatenate([self._tracks, hist.astype(np.float32)])
+            self._age = np.concatenate([self._age, np.zeros(len(new), np.int32)])
+            self._point = np.concatenate([self._point, np.full((len(new), 3), np.nan)])
+            self._agree = np.concatenate([self._agree, np.zeros(len(new), np.int32)])
 
     # ------------------------------------------------------------ entry point
 
@@ -246,6 +257,7 @@ class CameraCore:
         if frame.ndim != 2 or frame.dtype != np.uint8:
             raise ValueError(f"frame: expected (H, W) uint8 grayscale, got {frame.shape} "
                              f"{frame.dtype}")
+        self.replenish()
         hfov = self.hfov
         if pose is not None and self.cfg.mount_forward_m:  # the camera's own centre
             pose = dataclasses.replace(pose, position_enu_m=pose.position_enu_m +

@@ -88,6 +88,7 @@ class CameraService(Service):
                                  self.core.frozen_frames)
             return
         self.out.put(occ)
+        self.core.replenish()  # after the put: the occupancy does not wait for it
 
     def _frame(self, gray: np.ndarray, stamp_ns: int) -> None:
         self._seq += 1

@@ -234,3 +234,21 @@ def test_a_steady_fast_pan_is_tracked_from_the_prediction_and_a_jump_from_the_fu
     assert tracked.sum() >= 0.9 * before
     assert np.median(flow) == pytest.approx(8.0, abs=0.1)
 
+
+
+def test_new_corners_are_detected_after_the_occupancy_and_change_none():
+    # GIVEN two cores over the same panning frames, one told to replenish after each
+    # frame (the service, after publishing), one left to do it at the next frame
+    eager, lazy = core("camera.mode=foam"), core("camera.mode=foam")
+    base = texture()
+    grew = 0
+    for k in range(10):
+        frame = cv2.warpAffine(base, np.float32([[1, 0, -100 - 3.0 * k], [0, 1, -100]]), (W, H))
+        a, b = eager.process(frame, k * 33_333_333), lazy.process(frame, k * 33_333_333)
+        # THEN both give the same occupancy, to the bit
+        assert a == b
+        before = len(eager._tracks)
+        eager.replenish()
+        grew += len(eager._tracks) > before
+    # AND the detection did run outside the frame's own processing (every 4th frame)
+    assert grew >= 2
