@@ -26,6 +26,41 @@ WAVEFRONT_RES_M = 0.4
 WAVEFRONT_LOOK_M = 2.0  # the escape course points at the best cell this far away
 
 
+def relax_8(cost: np.ndarray, free: np.ndarray, step_m: float, diag_m: float,
+            max_sweeps: int) -> np.ndarray:
+    """Each free cell's cheapest cost over its 8 neighbours (``step_m`` across an edge,
+    ``diag_m`` a corner), from ``cost``'s seeds, swept until nothing changes (at most
+    ``max_sweeps``); non-free cells are inf. Every sweep relaxes each cell against its
+    neighbours' costs from the sweep before, as a full-grid sweep would, but only over
+    the cells round those the sweep before changed: no other cell can change (about
+    half the time of sweeping the whole grid, and the same figures)."""
+    n_rows, n_cols = cost.shape
+    padded = np.full((n_rows + 2, n_cols + 2), np.inf)  # inf round the grid: no neighbour
+    padded[1:-1, 1:-1] = cost
+    r0, r1, c0, c1 = 0, n_rows, 0, n_cols  # the cells that may change in this sweep
+    for _ in range(max_sweeps):
+        w = padded[r0:r1 + 2, c0:c1 + 2]  # those cells and one round them
+        edge, corner = w + step_m, w + diag_m
+        # min is exact: the eight neighbours may be grouped in any order
+        best = np.minimum(edge[1:-1, :-2], edge[1:-1, 2:])
+        np.minimum(best, edge[:-2, 1:-1], out=best)
+        np.minimum(best, edge[2:, 1:-1], out=best)
+        across = np.minimum(corner[:, :-2], corner[:, 2:])
+        np.minimum(best, across[:-2], out=best)
+        np.minimum(best, across[2:], out=best)
+        old = w[1:-1, 1:-1]
+        new = np.minimum(old, best)
+        new[~free[r0:r1, c0:c1]] = np.inf
+        changed = new != old
+        if not changed.any():
+            break
+        padded[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = new
+        rows, cols = np.flatnonzero(changed.any(axis=1)), np.flatnonzero(changed.any(axis=0))
+        r0, r1 = max(r0 + rows[0] - 1, 0), min(r0 + rows[-1] + 2, n_rows)
+        c0, c1 = max(c0 + cols[0] - 1, 0), min(c0 + cols[-1] + 2, n_cols)
+    return padded[1:-1, 1:-1]
+
+
 def wavefront_course(field: DistanceField, pos: np.ndarray, goal: np.ndarray,
                      clear_m: float) -> float | None:
     """The course out of a trap: the direction of the shortest way to the goal over the
@@ -46,19 +81,7 @@ def wavefront_course(field: DistanceField, pos: np.ndarray, goal: np.ndarray,
         edge[gi[1], gi[0]] = True
     seed = edge & free
     cost[seed] = np.hypot(gx[seed] - goal[0], gy[seed] - goal[1])
-    diag = res * math.sqrt(2)
-    steps = [(0, 1, res), (0, -1, res), (1, 0, res), (-1, 0, res),
-             (1, 1, diag), (1, -1, diag), (-1, 1, diag), (-1, -1, diag)]
-    for _ in range(4 * n):
-        new = cost.copy()
-        for di, dj, c in steps:  # each cell from its neighbour (di, dj) away, if cheaper
-            src = cost[max(di, 0): n + min(di, 0), max(dj, 0): n + min(dj, 0)]
-            dst = new[max(-di, 0): n + min(-di, 0), max(-dj, 0): n + min(-dj, 0)]
-            np.minimum(dst, src + c, out=dst)
-        new[~free] = np.inf
-        if np.array_equal(new, cost):
-            break
-        cost = new
+    cost = relax_8(cost, free, res, res * math.sqrt(2), 4 * n)
     # the best cell on a ring around the vehicle
     ring = np.hypot(gx - pos[0], gy - pos[1])
     near = (np.abs(ring - WAVEFRONT_LOOK_M) < res) & np.isfinite(cost)

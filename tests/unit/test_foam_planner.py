@@ -272,6 +272,50 @@ def test_the_wavefront_leads_out_of_a_u_open_away_from_the_goal():
     assert course is not None and abs(wrap(course)) > math.radians(90)
 
 
+def test_the_wavefront_sweeps_only_where_costs_change_and_gives_the_full_grid_figures():
+    from services.planner.escape import relax_8
+
+    def full_grid(cost, free, step, diag, sweeps):
+        # every cell against its eight neighbours' costs of the sweep before, all at once
+        n, m = cost.shape
+        for _ in range(sweeps):
+            pad = np.pad(cost, 1, constant_values=np.inf)
+            new = cost.copy()
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    if di or dj:
+                        c = diag if di and dj else step
+                        new = np.minimum(new, pad[1 + di:n + 1 + di, 1 + dj:m + 1 + dj] + c)
+            new[~free] = np.inf
+            if np.array_equal(new, cost):
+                break
+            cost = new
+        return cost
+
+    rng = np.random.default_rng(3)
+    for k in range(12):
+        # GIVEN blocked cells scattered over a grid, seeds on its edge, and for some a
+        # wall with one gap (a wave that has to go round)
+        n, m = rng.integers(20, 70, 2)
+        free = rng.random((n, m)) > rng.uniform(0.05, 0.4)
+        if k % 2:
+            free[:, m // 2] = False
+            free[rng.integers(n), m // 2] = True
+        cost = np.full((n, m), np.inf)
+        edge = np.zeros((n, m), bool)
+        edge[0], edge[:, 0] = True, True
+        seed = edge & free
+        cost[seed] = rng.uniform(0, 30, seed.sum())
+        # THEN the windowed sweeps give the full grid's costs to the bit
+        got = relax_8(cost, free, 0.4, 0.4 * math.sqrt(2), 4 * max(n, m))
+        want = full_grid(cost, free, 0.4, 0.4 * math.sqrt(2), 4 * max(n, m))
+        assert np.array_equal(got, want)
+        assert np.isfinite(got).sum() > seed.sum()  # the wave did spread
+    # AND a cap on the sweeps stops it where the full grid's would stop
+    short = relax_8(cost, free, 0.4, 0.4 * math.sqrt(2), 3)
+    assert np.array_equal(short, full_grid(cost, free, 0.4, 0.4 * math.sqrt(2), 3))
+
+
 def wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
