@@ -6,7 +6,10 @@ An embedded router runs in this process; foam-camera, foam-lidar and foam-planne
 their own processes. This process plays the drivers: 640x480 images at 30 Hz, each with a
 lidar scan of the same stamp (a command carries the stamp of its *oldest* input, so the
 scan must not be older than the image), and vehicle states at 100 Hz (an autopilot's
-rate), all wall-clock stamped.
+rate), all wall-clock stamped. The vehicle flies as its states say, 4 m/s down a 4 m lane
+of a jittered 5 m forest, and each scan is cast from where it is (a vehicle whose state
+never moves is stalled to the planner, which then escapes: ``benchmarks/perception.py``
+gives the escape's own cost).
 
 - ``e2e_ms_p50`` / ``e2e_ms_p99``: image stamp -> the first VelocityCommand whose
   perception includes that image (its ``source_stamp_ns`` reaches the image stamp),
@@ -46,7 +49,44 @@ from foam_common.codec import decode, encode
 from foam_common.config import load_config
 
 W, H = 640, 480
+SPEED_M_S = 4.0
+BEAMS = 920  # an RPLIDAR S1's turn
+RANGE_MAX_M = 40.0
 
+
+class LaneForest:
+    """Trunks on a jittered 5 m grid either side of a 4 m lane along +x; 2-D scans cast
+    from a point on the lane."""
+
+    def __init__(self, length_m: float, seed: int = 0) -> None:
+        rng = np.random.default_rng(seed)
+        gx, gy = np.meshgrid(np.arange(-20.0, length_m + RANGE_MAX_M, 5.0),
+                             np.arange(-20.0, 21.0, 5.0))
+        trunks = np.stack([gx.ravel(), gy.ravel()], 1) + rng.uniform(-2.5, 2.5, (gx.size, 2))
+        self.trunks = trunks[np.abs(trunks[:, 1]) > 2.0]
+        self.radii = rng.uniform(0.15, 0.4, len(self.trunks))
+        bearings = -math.pi + np.arange(BEAMS) * (2 * math.pi / BEAMS)
+        self.dirs = np.stack([np.cos(bearings), np.sin(bearings)], 1)
+
+    def scan(self, x_m: float) -> np.ndarray:
+        c = self.trunks - np.array([x_m, 0.0])
+        d = np.hypot(c[:, 0], c[:, 1])
+        near = (d < RANGE_MAX_M) & (d > self.radii)
+        c, d, r = c[near], d[near], self.radii[near]
+        # the beams each trunk's silhouette spans, then each such beam's hit
+        inc = 2 * math.pi / BEAMS
+        centre, half = np.arctan2(c[:, 1], c[:, 0]) + math.pi, np.arcsin(r / d)
+        lo = np.ceil((centre - half) / inc).astype(np.int64)
+        count = np.maximum(np.floor((centre + half) / inc).astype(np.int64) - lo + 1, 0)
+        trunk = np.repeat(np.arange(len(c)), count)
+        beam = (lo[trunk] + np.arange(len(trunk)) - np.repeat(np.cumsum(count) - count, count)) \
+            % BEAMS
+        along = (self.dirs[beam] * c[trunk]).sum(axis=1)
+        perp2 = d[trunk] ** 2 - along**2
+        hit = (along > 0) & (perp2 < r[trunk] ** 2)
+        ranges = np.full(BEAMS, np.inf)
+        np.minimum.at(ranges, beam[hit], along[hit] - np.sqrt(r[trunk][hit] ** 2 - perp2[hit]))
+        return ranges.astype(np.float32)
 
 def zenoh_hop(endpoint: str, n: int = 300) -> dict:
     cfg = load_config(overrides=[f"zenoh.connect={endpoint}"], env={})
@@ -128,28 +168,32 @@ def end_to_end(endpoint: str, seconds: float, record_to: str | None = None,
 
     base = cv2.resize(base, ((W // 8 + 20) * 8, (H // 8 + 20) * 8),
                       interpolation=cv2.INTER_NEAREST)
+    forest = LaneForest(SPEED_M_S * seconds)
     pubs[k.goal].put(m.Goal(time.time_ns(), 1, (1e5, 0.0, 2.0), 4.5, 1.0, None))
     start = time.monotonic()
     next_img = next_state = start
     seq = 0
     while time.monotonic() - start < seconds:
         now = time.monotonic()
+        x_m = SPEED_M_S * (now - start)
         if now >= next_state:
             next_state += 0.01
             seq += 1
-            pubs[k.state].put(m.VehicleState(time.time_ns(), seq, (0.0, 0.0, 2.0),
-                                             (4.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, True, "X"))
+            pubs[k.state].put(m.VehicleState(time.time_ns(), seq, (x_m, 0.0, 2.0),
+                                             (SPEED_M_S, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, True,
+                                             "X"))
         if now >= next_img:
             next_img += 1 / 30
             off = int((now - start) * 60) % 80
             frame = np.ascontiguousarray(base[off:off + H, off:off + W])
+            ranges = forest.scan(x_m)
             stamp = time.time_ns()
             with lock:
                 pending.append(stamp)
             pubs[k.image].put(m.Image(stamp, seq, W, H, "mono8", frame.tobytes(),
                                       math.pi / 2))
-            pubs[k.scan].put(m.LidarScan(stamp, seq, -math.pi, 2 * math.pi / 920, 40.0,
-                                         np.full(920, 15.0, np.float32)))
+            pubs[k.scan].put(m.LidarScan(stamp, seq, -math.pi, 2 * math.pi / BEAMS,
+                                         RANGE_MAX_M, ranges))
             image_sent[stamp] = now
         time.sleep(max(0.0, min(next_state, next_img) - time.monotonic()))
     time.sleep(0.5)

@@ -11,6 +11,8 @@
 - lidar: the lidar core per 1440-beam scan.
 - planner: the planner core per decision (foam, and beside it px4-cp and paper), fed a
   forest's polar scans at 10 Hz and decisions at 30 Hz.
+- escape: one wavefront (``services.planner.escape``, every 0.5 s of an escape) out of a
+  U in a forest, against a plain full-grid sweep to the same figures, interleaved.
 
 Run it on a quiet machine; the figures are medians over many repetitions and the
 camera pair is interleaved frame by frame so that load hits both alike.
@@ -212,6 +214,59 @@ def bench_planner(n: int, mode: str) -> dict:
             f"{key}_ms_p90": round(float(np.percentile(times, 90)), 4)}
 
 
+def full_grid_sweeps(cost: np.ndarray, free: np.ndarray, step_m: float, diag_m: float,
+                     sweeps: int) -> np.ndarray:
+    """The reference: every cell against its eight neighbours, the whole grid each sweep."""
+    n, m = cost.shape
+    for _ in range(sweeps):
+        pad = np.pad(cost, 1, constant_values=np.inf)
+        new = cost.copy()
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                if di or dj:
+                    c = diag_m if di and dj else step_m
+                    np.minimum(new, pad[1 + di:n + 1 + di, 1 + dj:m + 1 + dj] + c, out=new)
+        new[~free] = np.inf
+        if np.array_equal(new, cost):
+            break
+        cost = new
+    return cost
+
+
+def bench_escape(reps: int) -> dict:
+    """The wavefront out of an 8 m U open away from the goal, in a 5 m forest."""
+    from services.planner import escape
+    from services.planner.memory import DistanceField
+
+    rng = np.random.default_rng(4)
+    back = [(4.0, y) for y in np.arange(-4.0, 4.01, 0.1)]
+    arms = [(x, s * 4.0) for x in np.arange(-2.0, 4.01, 0.1) for s in (1, -1)]
+    gx, gy = np.meshgrid(np.arange(-22.0, 23.0, 5.0), np.arange(-22.0, 23.0, 5.0))
+    trunks = np.stack([gx.ravel(), gy.ravel()], 1) + rng.uniform(-2.0, 2.0, (gx.size, 2))
+    trunks = trunks[np.abs(trunks).max(axis=1) > 6.0]
+    rim = np.stack([np.cos(np.linspace(0, 2 * math.pi, 12)),
+                    np.sin(np.linspace(0, 2 * math.pi, 12))], 1) * 0.3
+    pts = np.concatenate([np.array(back + arms), (trunks[:, None] + rim[None]).reshape(-1, 2)])
+    field = DistanceField(pts, np.zeros(2))
+    goal = np.array([30.0, 0.0])
+    ours, plain = [], []
+    real = escape.relax_8
+    try:
+        for _ in range(reps):
+            for impl, times in ((real, ours), (full_grid_sweeps, plain)):
+                escape.relax_8 = impl
+                t0 = time.perf_counter()
+                course = escape.wavefront_course(field, np.zeros(2), goal, 0.8)
+                times.append((time.perf_counter() - t0) * 1e3)
+                assert course is not None and abs(course) > math.pi / 2  # out of the U
+    finally:
+        escape.relax_8 = real
+    return {"escape_wavefront_ms_median": round(statistics.median(ours), 3),
+            "escape_wavefront_full_grid_ms_median": round(statistics.median(plain), 3),
+            "escape_wavefront_ratio": round(statistics.median(ours) / statistics.median(plain),
+                                            3)}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--json", help="write the figures here")
@@ -221,7 +276,8 @@ def main() -> None:
     cv2.setNumThreads(1)  # one core, as the goals are stated
     out = {**bench_camera(textured_sequence(args.frames)), **bench_lidar(args.reps),
            **bench_planner(args.reps, "foam"),
-           **bench_planner(args.reps, "px4-cp"), **bench_planner(args.reps, "paper")}
+           **bench_planner(args.reps, "px4-cp"), **bench_planner(args.reps, "paper"),
+           **bench_escape(max(args.reps // 100, 5))}
     report(out, args.json, f"{platform.machine()}, {os.cpu_count()} cores, OpenCV "
                            f"{cv2.__version__}, numpy {np.__version__}, cv2 threads 1")
 
