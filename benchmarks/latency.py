@@ -18,6 +18,8 @@ gives the escape's own cost).
   (client -> router -> client), against ``inproc_ms`` for the same encode + decode in one
   process.
 - ``command_age_ms_max``: the oldest perception behind any command.
+- ``cpu_cores_camera`` / ``_lidar`` / ``_planner``: each service's CPU seconds per second
+  of the run (start-up excluded).
 - ``state_e2e_ms_p50`` / ``p99``: the same with ``planner.decide_on = state`` (the planner
   decides only on the next vehicle state, the lockstep behaviour), run after the default
   (``any``: also on each new occupancy); ``e2e_p50_ratio_vs_state`` compares them.
@@ -49,6 +51,7 @@ from foam_common.codec import decode, encode
 from foam_common.config import load_config
 
 W, H = 640, 480
+SERVICES = ("camera", "lidar", "planner")
 SPEED_M_S = 4.0
 BEAMS = 920  # an RPLIDAR S1's turn
 RANGE_MAX_M = 40.0
@@ -120,13 +123,23 @@ def zenoh_hop(endpoint: str, n: int = 300) -> dict:
             "inproc_ms_p50": percentile(inproc, 50), "image_bytes": len(encode(img))}
 
 
+def cpu_s(pid: int) -> float:
+    """A process's CPU seconds so far (user + system), from /proc (Linux); NaN elsewhere."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def end_to_end(endpoint: str, seconds: float, record_to: str | None = None,
                decide_on: str = "any") -> dict:
     env = {**os.environ, "FOAM_ZENOH_MODE": "client", "FOAM_ZENOH_CONNECT": endpoint}
     bindir = Path(sys.executable).parent
     procs = [subprocess.Popen([str(bindir / f"foam-{s}"), "--log-level", "WARNING", "--set",
                                f"planner.decide_on={decide_on}"], env=env)
-             for s in ("camera", "lidar", "planner")]
+             for s in SERVICES]
     if record_to:
         procs.append(subprocess.Popen([str(bindir / "foam-record"), "--out", record_to,
                                        "--log-level", "WARNING"], env=env))
@@ -171,6 +184,7 @@ def end_to_end(endpoint: str, seconds: float, record_to: str | None = None,
     forest = LaneForest(SPEED_M_S * seconds)
     pubs[k.goal].put(m.Goal(time.time_ns(), 1, (1e5, 0.0, 2.0), 4.5, 1.0, None))
     start = time.monotonic()
+    cpu_start = [cpu_s(p.pid) for p in procs]
     next_img = next_state = start
     seq = 0
     while time.monotonic() - start < seconds:
@@ -197,6 +211,10 @@ def end_to_end(endpoint: str, seconds: float, record_to: str | None = None,
             image_sent[stamp] = now
         time.sleep(max(0.0, min(next_state, next_img) - time.monotonic()))
     time.sleep(0.5)
+    flown_s = time.monotonic() - start
+    cpu = {f"cpu_cores_{name}": round((cpu_s(p.pid) - c0) / flown_s, 3)
+           for name, p, c0 in zip(SERVICES, procs[:len(SERVICES)], cpu_start[:len(SERVICES)],
+                                  strict=True)}
     bus.close()
     for p in procs:
         p.terminate()
@@ -208,7 +226,7 @@ def end_to_end(endpoint: str, seconds: float, record_to: str | None = None,
             # out); that occupancy here -> the command (planner hop in, decision, hop out)
             "camera_leg_ms_p50": percentile(camera_leg, 50),
             "planner_leg_ms_p50": percentile(planner_leg, 50),
-            "command_age_ms_max": round(max(ages), 3) if ages else float("nan")}
+            "command_age_ms_max": round(max(ages), 3) if ages else float("nan"), **cpu}
 
 
 def bridge(endpoint: str, n: int = 300) -> dict:
