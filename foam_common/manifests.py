@@ -112,9 +112,8 @@ MANIFESTS: dict[str, Manifest] = {m.name: m for m in (
                     Topic("traffic", "VehicleState", "every other vehicle's state rate",
                           "planner.traffic, in a fleet")),
         publishes=(Topic("command", "VelocityCommand",
-                         "one per decision: each state (planner.decide_on = any: each "
-                         "occupancy, and a state once the last decision is 25 ms old), at "
-                         "least 20 Hz while a goal is active"),
+                         "one per decision: each state (planner.decide_on = any: and each "
+                         "occupancy), at least 20 Hz while a goal is active"),
                    Topic("decision", "PlannerDecision", "with every command")),
         onboard=True),
     Manifest(

@@ -88,8 +88,7 @@ class PlannerConfig:
     decide_on: str = opt("state", "when the planner service decides: state = on each vehicle "
                          "state (what lockstep sims and the in-process pipeline do); any = also "
                          "on each new occupancy, with the newest state (less latency: no wait "
-                         "for the next state), and on a state alone no sooner than 25 ms "
-                         "after the last decision", choices=("state", "any"))
+                         "for the next state)", choices=("state", "any"))
     lidar_only_speed_m_s: float = opt(3.0, "speed cap with the camera lost", lo=0.0, hi=30.0)
     camera_only_speed_m_s: float = opt(1.5, "speed cap with the lidar lost", lo=0.0, hi=30.0)
 

@@ -3,15 +3,13 @@
 It decides once per new vehicle state, with ``now`` = the state's stamp, so it runs
 on whatever clock the state runs on (wall clock on a vehicle, sim time in lockstep); with
 ``planner.decide_on = any`` also on each new occupancy, with the newest state and ``now``
-= the newer of the two stamps, so a frame's decision does not wait for the next state,
-and on a state alone once the last decision is ``STATE_DECISION_MIN_S`` old.
+= the newer of the two stamps, so a frame's decision does not wait for the next state.
 When states stop arriving, the watchdog decides anyway with ``now`` advanced by the
 wall time since the last one: the core then sees a stale state and stops.
 """
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 
@@ -23,11 +21,6 @@ from foam_common.service import Service, service_main
 from services.planner.core import PlannerCore
 
 WATCHDOG_S = 0.05  # decide at least this often while a goal is active
-# decide_on = any: a state alone is decided on only this long after the last decision. An
-# autopilot's 50-100 Hz telemetry would otherwise be a decision every 10-20 ms, each a core's
-# millisecond or more, and a frame's occupancy would wait behind them (benchmarks/latency.py);
-# a state's news between two decisions is the motion the rollouts already predict.
-STATE_DECISION_MIN_S = 0.025
 
 
 class PlannerService(Service):
@@ -65,7 +58,6 @@ class PlannerService(Service):
         self.decision_out = self.bus.publisher(self.keys.decision)
         self.sensors = Transitions(self.log, "none")
         self._state_version = 0
-        self._decided_mono = -math.inf
         self._occupancy_versions = (0, 0)
         self._goal_version = 0
         self.mode.set("idle")
@@ -104,10 +96,6 @@ class PlannerService(Service):
             (cv, lv) != self._occupancy_versions and self.core.goal is not None
         self._occupancy_versions = (cv, lv)
         newest = max([state.stamp_ns, *(o.stamp_ns for o in (camera, lidar) if o is not None)])
-        if sv != self._state_version and not fresh_occupancy and \
-                self.cfg.planner.decide_on == "any" and \
-                time.monotonic() - self._decided_mono < STATE_DECISION_MIN_S:
-            return  # the next state, occupancy or the watchdog decides on it
         if sv != self._state_version:
             self._state_version = sv
             now = newest if fresh_occupancy else state.stamp_ns
@@ -121,7 +109,6 @@ class PlannerService(Service):
         else:
             return
         self._take_traffic()
-        self._decided_mono = time.monotonic()
         out = self.core.step(now, state, camera, lidar)
         d = out.decision
         self.mode.set(d.mode, d.reason)

@@ -45,35 +45,3 @@ def test_an_occupancy_alone_brings_a_decision_only_with_any(tmp_path, router_end
                                     np.full(360, np.inf, np.float32)))
         got = wait_for(lambda: any(d.stamp_ns == occ_stamp for d in decisions), 0.2)
     assert got == (decide_on == "any")
-
-
-def test_states_faster_than_the_decision_gap_are_decided_on_at_its_rate(tmp_path,
-                                                                       router_endpoint):
-    # GIVEN decide_on = any and an autopilot's telemetry at 200 Hz for a second
-    cfg = load_config(None, [f"zenoh.connect={router_endpoint}"])
-    with Procs(router_endpoint, tmp_path, ["planner.decide_on=any"]) as procs, \
-            Bus.open(cfg, "t") as bus:
-        procs.start("planner")
-        assert wait_for(lambda: "planner" in live_services(bus.session, bus.keys, 0.5), 20)
-        decisions: list[m.PlannerDecision] = []
-        bus.subscribe(bus.keys.decision, m.PlannerDecision, lambda d, t: decisions.append(d))
-        goal, state = bus.publisher(bus.keys.goal), bus.publisher(bus.keys.state)
-        time.sleep(0.8)
-        goal.put(m.Goal(time.time_ns(), 1, (50.0, 0.0, 2.0), 4.5, 1.0, None))
-        time.sleep(0.2)
-        stamps = set()
-        end = time.monotonic() + 1.0
-        seq = 0
-        while time.monotonic() < end:
-            seq += 1
-            t = time.time_ns()
-            stamps.add(t)
-            state.put(m.VehicleState(t, seq, (0.0, 0.0, 2.0), (0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
-                                     0.0, True, "OFFBOARD"))
-            time.sleep(0.005)
-        time.sleep(0.3)
-    on_states = [d for d in decisions if d.stamp_ns in stamps]
-    # THEN a state alone is decided on no more often than every 25 ms (40 in the second),
-    # and still at least every 50 ms (the watchdog's period) on a quick enough machine
-    assert seq >= 100
-    assert 10 <= len(on_states) <= 42
