@@ -214,25 +214,6 @@ def bench_planner(n: int, mode: str) -> dict:
             f"{key}_ms_p90": round(float(np.percentile(times, 90)), 4)}
 
 
-def full_grid_sweeps(cost: np.ndarray, free: np.ndarray, step_m: float, diag_m: float,
-                     sweeps: int) -> np.ndarray:
-    """The reference: every cell against its eight neighbours, the whole grid each sweep."""
-    n, m = cost.shape
-    for _ in range(sweeps):
-        pad = np.pad(cost, 1, constant_values=np.inf)
-        new = cost.copy()
-        for di in (-1, 0, 1):
-            for dj in (-1, 0, 1):
-                if di or dj:
-                    c = diag_m if di and dj else step_m
-                    np.minimum(new, pad[1 + di:n + 1 + di, 1 + dj:m + 1 + dj] + c, out=new)
-        new[~free] = np.inf
-        if np.array_equal(new, cost):
-            break
-        cost = new
-    return cost
-
-
 def bench_escape(reps: int) -> dict:
     """The wavefront out of an 8 m U open away from the goal, in a 5 m forest."""
     from services.planner import escape
@@ -253,7 +234,7 @@ def bench_escape(reps: int) -> dict:
     real = escape.relax_8
     try:
         for _ in range(reps):
-            for impl, times in ((real, ours), (full_grid_sweeps, plain)):
+            for impl, times in ((real, ours), (escape.relax_8_full_grid, plain)):
                 escape.relax_8 = impl
                 t0 = time.perf_counter()
                 course = escape.wavefront_course(field, np.zeros(2), goal, 0.8)

@@ -61,6 +61,26 @@ def relax_8(cost: np.ndarray, free: np.ndarray, step_m: float, diag_m: float,
     return padded[1:-1, 1:-1]
 
 
+def relax_8_full_grid(cost: np.ndarray, free: np.ndarray, step_m: float, diag_m: float,
+                      max_sweeps: int) -> np.ndarray:
+    """:func:`relax_8` done plainly, every cell each sweep: the reference it is checked and
+    timed against (``benchmarks/perception.py``)."""
+    n, m = cost.shape
+    for _ in range(max_sweeps):
+        pad = np.pad(cost, 1, constant_values=np.inf)
+        new = cost.copy()
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                if di or dj:
+                    c = diag_m if di and dj else step_m
+                    np.minimum(new, pad[1 + di:n + 1 + di, 1 + dj:m + 1 + dj] + c, out=new)
+        new[~free] = np.inf
+        if np.array_equal(new, cost):
+            break
+        cost = new
+    return cost
+
+
 def wavefront_course(field: DistanceField, pos: np.ndarray, goal: np.ndarray,
                      clear_m: float) -> float | None:
     """The course out of a trap: the direction of the shortest way to the goal over the

@@ -274,23 +274,7 @@ def test_the_wavefront_leads_out_of_a_u_open_away_from_the_goal():
 
 def test_the_wavefront_sweeps_only_where_costs_change_and_gives_the_full_grid_figures():
     from services.planner.escape import relax_8
-
-    def full_grid(cost, free, step, diag, sweeps):
-        # every cell against its eight neighbours' costs of the sweep before, all at once
-        n, m = cost.shape
-        for _ in range(sweeps):
-            pad = np.pad(cost, 1, constant_values=np.inf)
-            new = cost.copy()
-            for di in (-1, 0, 1):
-                for dj in (-1, 0, 1):
-                    if di or dj:
-                        c = diag if di and dj else step
-                        new = np.minimum(new, pad[1 + di:n + 1 + di, 1 + dj:m + 1 + dj] + c)
-            new[~free] = np.inf
-            if np.array_equal(new, cost):
-                break
-            cost = new
-        return cost
+    from services.planner.escape import relax_8_full_grid as full_grid
 
     rng = np.random.default_rng(3)
     for k in range(12):
