@@ -66,6 +66,8 @@ class Child:
 LAUNCH_FLAGS = (("world", "sim.world"), ("speed", "sim.speed_m_s"), ("seed", "sim.world_seed"),
                 ("realism", "sim.realism"), ("vehicles", "sim.vehicles"),
                 ("realtime", "planner.decide_on=any"), ("autopilot", "planner.decide_on=any"),
+                ("realtime", "planner.in_flight_commands=true"),
+                ("autopilot", "planner.in_flight_commands=true"),
                 ("realtime", "sim.lockstep=false"))
 
 

@@ -66,8 +66,15 @@ class PlannerConfig:
     velocity_tau_s: float = opt(0.55, "the autopilot's velocity loop time constant (PX4: "
                                 "1 / MPC_XY_VEL_P_ACC)", lo=0.0, hi=5.0, modes=("foam", "oracle"))
     command_delay_s: float = opt(0.15, "from a decision to the autopilot acting on it "
-                                 "(transport, setpoint period, attitude response), added to "
-                                 "the scan's age", lo=0.0, hi=2.0, modes=("foam", "oracle"))
+                                 "(transport, setpoint period, attitude response); with "
+                                 "in_flight_commands off, added to the scan's age", lo=0.0,
+                                 hi=2.0, modes=("foam", "oracle"))
+    in_flight_commands: bool = opt(
+        False, "the decision's delay is command_delay_s, flown on every command still on its "
+        "way to the autopilot, each from when it reaches it (a planner deciding many times a "
+        "delay, as in real time); false = the perception's age + command_delay_s, flown on "
+        "the previous command alone, as docs/results.md was flown",
+        modes=("foam",))
     arrive_stopped: bool = opt(False, "brake to arrive at the goal stopped (a mission that "
                                "lands or hovers there); false = fly through it at speed "
                                "(how time to goal is measured)", modes=("foam",))

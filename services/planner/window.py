@@ -149,7 +149,9 @@ class DynamicWindow:
         self.memory.reset()
         self.escape.reset()
         self._prev_course: float | None = None
-        self._last_cmd: np.ndarray | None = None  # None: the vehicle keeps its velocity
+        # the commands decided in the last ``command_delay_s``, (decision stamp, velocity):
+        # what the autopilot flies until this decision's command reaches it
+        self._sent: list[tuple[int, np.ndarray]] = []
 
     def note_state(self, state: VehicleState) -> None:
         self.memory.poses.note(state)
@@ -218,7 +220,7 @@ class DynamicWindow:
             # nothing free. Creep along the desired course while no obstacle is known on it
             # (a metre at a walking pace); the view fills in as the vehicle moves.
             self._prev_course = desired
-            self._last_cmd = PROBE_M_S * np.array([math.cos(desired), math.sin(desired)])
+            self._note_sent(now_ns, PROBE_M_S * np.array([math.cos(desired), math.sin(desired)]))
             return Choice(desired, PROBE_M_S, desired, 0, escaping,
                           "camera probe: moving to see depth")
         if not ok.any():
@@ -227,7 +229,7 @@ class DynamicWindow:
                                  0.1 * np.cos(courses - desired)))
             course = float(courses[best])
             self._prev_course = None
-            self._last_cmd = np.zeros(2)
+            self._note_sent(now_ns, np.zeros(2))
             return Choice(course, 0.0, course, 0, escaping, "no admissible way: braking")
 
         # velocity made good, against the fastest speed allowed now (so that near the goal,
@@ -250,7 +252,7 @@ class DynamicWindow:
         i = int(np.argmin(cost))
         course, speed = float(cc[i]), float(ss[i])
         self._prev_course = course
-        self._last_cmd = v_cmd[i]
+        self._note_sent(now_ns, v_cmd[i])
         return Choice(course, speed, course, int(ok.sum()), escaping,
                       "escape" if escaping else "dynamic window")
 
@@ -258,12 +260,20 @@ class DynamicWindow:
                     v0: np.ndarray, v_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(clearance along each candidate's trajectory with its stop, admissible)."""
         cfg, tau, a = self.cfg, self.tau, self.a_max
-        age_s = max(0.0, age_ns / 1e9)  # of the perception the decision rests on
-        delay = cfg.command_delay_s + min(age_s, 0.5)
-        # the delay: the previous command still flies (shared by every candidate)
-        last = v0 if self._last_cmd is None else self._last_cmd
-        d_delay, v_delay = lag_rollout(v0[None], last[None], np.array([delay]), tau, a)
-        p1, v1 = pos + d_delay[0, 0], v_delay[0, 0]
+        if cfg.in_flight_commands:
+            # what flies until this decision's command arrives is the commands on their way;
+            # the perception's age moves nothing (the state is the vehicle's now, and the
+            # trunks stand still), and counting it moved the rollout's start 0.7 m between
+            # decisions at 4.5 m/s as the scan aged (36-188 ms in real time)
+            delay = cfg.command_delay_s
+        else:  # the age of the perception the decision rests on too
+            delay = cfg.command_delay_s + min(max(0.0, age_ns / 1e9), 0.5)
+        # the delay (shared by every candidate): the commands already on their way fly
+        p1, v1 = pos + 0.0, v0
+        for start_s, end_s, v_sent in self._in_flight(now_ns, v0, delay):
+            d_seg, v_seg = lag_rollout(v1[None], v_sent[None], np.array([end_s - start_s]),
+                                       tau, a)
+            p1, v1 = p1 + d_seg[0, 0], v_seg[0, 0]
         c = len(v_cmd)
         t_commit = np.arange(1, math.ceil(COMMIT_S / SAMPLE_DT_S) + 1) * SAMPLE_DT_S
         d_c, v_c = lag_rollout(np.repeat(v1[None], c, 0), v_cmd, t_commit, tau, a)
@@ -293,6 +303,45 @@ class DynamicWindow:
         if self.memory.movers.moving and ok.any():
             ok = self._clear_of_movers(now_ns, delay, t_commit, traj, speed2, ok)
         return clear, ok
+
+    def _note_sent(self, now_ns: int, v_cmd: np.ndarray) -> None:
+        keep_ns = now_ns - int(self.cfg.command_delay_s * 1e9)
+        # the newest command older than the delay stays: it is what flies at first
+        older = [i for i, (t, _) in enumerate(self._sent) if t <= keep_ns]
+        first = older[-1] if older else 0
+        self._sent = [(t, v) for t, v in self._sent[first:] if t <= now_ns]
+        self._sent.append((now_ns, v_cmd))
+
+    def _in_flight(self, now_ns: int, v0: np.ndarray, delay_s: float
+                   ) -> list[tuple[float, float, np.ndarray]]:
+        """(from, to, velocity) over the next ``delay_s``: each command decided within
+        the last ``command_delay_s`` acts that long after its decision, the one before
+        them until then (the vehicle's own velocity before any), the newest until the end.
+        Deciding many times a delay, a decision that assumed only the previous command
+        flew chose a course that was safe only if its predecessor flew, and the next
+        chose back: commands alternating between two courses every decision, the vehicle
+        flying neither (the soak's rare collision)."""
+        if not self.cfg.in_flight_commands:  # the previous command alone
+            return [(0.0, delay_s, self._sent[-1][1] if self._sent else v0)]
+        lag_ns = int(self.cfg.command_delay_s * 1e9)
+        first, acting = v0, []
+        for t, v in self._sent:
+            if t > now_ns:
+                continue  # a clock that stepped back
+            if t <= now_ns - lag_ns:
+                first = v
+            else:
+                acting.append(((t + lag_ns - now_ns) / 1e9, v))
+        segments, start, v_now = [], 0.0, first
+        for at_s, v in acting:
+            end = min(at_s, delay_s)
+            if end > start:
+                segments.append((start, end, v_now))
+                start = end
+            v_now = v
+        if delay_s > start:
+            segments.append((start, delay_s, v_now))
+        return segments
 
     def _clear_of_movers(self, now_ns: int, delay_s: float, t_commit: np.ndarray,
                          traj: np.ndarray, speed2: np.ndarray, ok: np.ndarray) -> np.ndarray:

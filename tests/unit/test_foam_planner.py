@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -196,6 +197,71 @@ def test_a_scan_is_placed_where_it_was_taken():
     # THEN the field has the trunk at x = 5 (not at 6, where the scan's ranges would put it now)
     assert float(field.at(np.array([[4.8, 0.0]]))[0]) < 0.3
     assert float(field.at(np.array([[5.8, 0.0]]))[0]) > 0.3
+
+
+def test_the_delay_flies_every_command_still_on_its_way_each_from_when_it_arrives():
+    # GIVEN commands decided every 20 ms that alternate between two courses 60 deg apart,
+    # as a planner deciding many times per delay did, and a decision now
+    p = planner("planner.in_flight_commands=true")
+    w, cfg = p.window, p.cfg
+    lag_s, delay_s = cfg.command_delay_s, cfg.command_delay_s + 0.08
+    now = T0 + 2_000_000_000
+    sent = []
+    for k in range(20):
+        course = math.radians(30.0 if k % 2 else -30.0)
+        t = now - (19 - k) * 20_000_000
+        sent.append((t, 6.0 * np.array([math.cos(course), math.sin(course)])))
+        w._note_sent(t, sent[-1][1])
+    v0 = np.array([5.0, 1.0])
+    # WHEN the decision's delay is flown
+    segments = w._in_flight(now, v0, delay_s)
+    # THEN it is the schedule the autopilot gets -- each command from its decision plus the
+    # command delay, the one before the window at first, the newest to the end -- which a
+    # numerical integration of that schedule confirms
+    assert segments[0][0] == 0.0 and segments[-1][1] == pytest.approx(delay_s)
+    assert all(a[1] == pytest.approx(b[0]) for a, b in itertools.pairwise(segments))
+    assert len(segments) == 1 + sum(now - lag_s * 1e9 < t <= now for t, _ in sent)
+    dt, v, pos = 1e-4, v0.copy(), np.zeros(2)
+    tau, a = cfg.velocity_tau_s, 9.81 * math.tan(math.radians(cfg.tilt_max_deg))
+    for step in range(round(delay_s / dt)):
+        t_ns = now + step * dt * 1e9 - lag_s * 1e9
+        cmd = [c for t, c in sent if t <= t_ns + 1][-1]
+        acc = (cmd - v) / tau
+        acc *= min(1.0, a / max(float(np.hypot(*acc)), 1e-12))
+        v = v + acc * dt
+        pos = pos + v * dt
+    p1, v1 = np.zeros(2), v0
+    for start, end, cmd in segments:
+        d, vel = lag_rollout(v1[None], cmd[None], np.array([end - start]), tau, a)
+        p1, v1 = p1 + d[0, 0], vel[0, 0]
+    assert p1 == pytest.approx(pos, abs=5e-3)
+    # and not the newest command alone over the whole delay (what the planner assumed
+    # before: each decision took its predecessor for what flies, and chose back)
+    d_last, _ = lag_rollout(v0[None], sent[-1][1][None], np.array([delay_s]), tau, a)
+    assert float(np.hypot(*(d_last[0, 0] - pos))) > 0.1
+    # which is what it still assumes with the setting off
+    off = planner().window
+    for t, v in sent:
+        off._note_sent(t, v)
+    (only,) = off._in_flight(now, v0, delay_s)
+    assert only[:2] == (0.0, delay_s) and np.array_equal(only[2], sent[-1][1])
+
+
+@pytest.mark.parametrize("in_flight", [True, False])
+def test_with_the_commands_in_flight_the_scans_age_moves_no_decision(in_flight):
+    # GIVEN a wall of trunks 14 m ahead at 10 m/s (a stop takes about 10 m), its scan fresh
+    # or 0.3 s old at a state of now
+    wall = [(14.0, y, 0.3) for y in np.arange(-30, 30.1, 0.5)]
+    outs = []
+    for age_ns in (0, 300_000_000):
+        p = planner(f"planner.in_flight_commands={str(in_flight).lower()}")
+        outs.append(p.step(T0, state(vel=(10.0, 0.0)), None, lidar(wall, stamp=T0 - age_ns)))
+    fresh, old = (o.command for o in outs)
+    # THEN counting the commands on their way, the decision is the same (the vehicle is
+    # where the state says and the wall stands still); counting the scan's age, the older
+    # scan slows it
+    same = (fresh.speed_m_s, fresh.course_rad) == (old.speed_m_s, old.course_rad)
+    assert same == in_flight
 
 
 def test_a_vehicle_that_came_within_a_few_centimetres_of_a_trunk_can_leave():
