@@ -411,9 +411,12 @@ def soak(minutes: float) -> dict:
         control.put(m.EpisodeControl(time.time_ns(), len(results) + 1, "reset", "forest",
                                      len(results), 4.5, 2.0))
 
+    courses: list[float] = []
+
     def on_command(c: m.VelocityCommand, arrived: int) -> None:
         minute = int((time.monotonic() - t0) // 60)
         ages.setdefault(minute, []).append((arrived - c.stamp_ns) / 1e6)
+        courses.append(c.course_rad)
 
     bus.subscribe(SimKeys.episode_result, m.EpisodeResult, on_result)
     bus.subscribe(bus.keys.command, m.VelocityCommand, on_command)
@@ -449,12 +452,27 @@ def soak(minutes: float) -> dict:
     out["command_age_ms_max_per_minute"] = [round(max(ages[k]), 1) for k in minutes_seen]
     out["command_age_ms_p99_per_minute"] = [round(float(np.percentile(ages[k], 99)), 1)
                                             for k in minutes_seen]
+    out["course_reversals_per_1000_commands"] = course_reversals_per_1000(courses)
     out["errors"] = {n: {k: c[k] for k in ("rejected", "dropped", "handler_errors") if c.get(k)}
                      for n, c in status.items()}
     # the bridge's own count of each streamed setpoint's command age (sent − stamp)
     out["wire_age_setpoints"] = {k: v for c in status.values() for k, v in sorted(c.items())
                                  if k.startswith("wire_age_")}
     return out
+
+
+REVERSAL_RAD = math.radians(15.0)
+
+
+def course_reversals_per_1000(courses: list[float]) -> float:
+    """How often the commanded course turns by more than 15 deg and straight back by more
+    than 15 deg, per thousand commands: decisions that disagree with their predecessor."""
+    if len(courses) < 3:
+        return 0.0
+    turn = np.angle(np.exp(1j * np.diff(np.asarray(courses))))
+    big = np.abs(turn) > REVERSAL_RAD
+    back = big[1:] & big[:-1] & (np.sign(turn[1:]) != np.sign(turn[:-1]))
+    return round(1000.0 * float(back.sum()) / len(courses), 1)
 
 
 KILL_AT_S = 3.0  # sim time into the flight
