@@ -10,8 +10,12 @@ side) was not there then: something moved in. A trunk's inside is solid from any
 viewpoint, even where its edge, seen from elsewhere, curves out of the older view; a
 trunk appears only from behind another, or out of the lidar's reach, which
 ``MOVER_RANGE_M`` keeps well inside. Segments are matched to the tracks whose prediction
-lies nearest (within ``GATE_M`` plus what a mover could have moved); a track's velocity
-is its matched displacement over time, smoothed. A track seen to have moved in at
+lies nearest (within ``GATE_M`` plus what a mover could have moved); a mover's track
+takes only segments that moved in (a mover that leaves the scan -- a drone the pitched
+scan plane passes under -- would otherwise pass to the trunk beside its way and fly on as
+that trunk). A track's velocity is the least-squares line through its centres over the
+last ``HISTORY_S`` (the difference of two scans' centres carries twice a return's noise
+over a tenth of a second: metres a second). A track seen to have moved in at
 ``CONFIRM_UPDATES`` updates, at a speed of ``MOVING_M_S`` at least, is a mover: the
 dynamic window keeps every candidate trajectory -- its stop and a dwell after it
 included -- clear of where each mover will be at each instant
@@ -23,7 +27,7 @@ where it will be.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -40,7 +44,7 @@ MAX_RADIUS_M = 1.0  # a larger segment is no mover (a wall)
 MIN_POINTS = 3  # a segment of fewer is a trunk's edge as often as anything
 GATE_M = 0.8  # a segment matches a track whose prediction is this near ...
 MAX_SPEED_M_S = 8.0  # ... plus what a walker or a drone could have moved
-SMOOTHING = 0.5  # of the velocity's estimate, per update
+HISTORY_S = 0.5  # the velocity is the straight line through its centres this long
 CONFIRM_UPDATES = 2  # updates at which it was seen to have moved
 MOVING_M_S = 0.5
 FORGET_S = 0.6
@@ -58,6 +62,7 @@ class Track:
     stamp_ns: int
     updates: int = 1
     moved: int = 0  # updates at which its segment had moved
+    seen: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (stamp, centre)
     known: bool = False  # another vehicle of the fleet, where its own state says it is
     avoided: bool = True  # (known) flown around: it has the right of way over this
     # vehicle, hovers, or has not given way
@@ -86,6 +91,14 @@ def meets(rel_xy: np.ndarray, rel_v: np.ndarray) -> bool:
     vv = float(rel_v @ rel_v)
     t_s = min(max(-float(rel_xy @ rel_v) / vv, 0.0), GIVE_WAY_BY_S) if vv > 0 else 0.0
     return float(np.hypot(*(rel_xy + rel_v * t_s))) < GIVE_WAY_M
+
+
+def fit_velocity(seen: list[tuple[int, np.ndarray]]) -> np.ndarray:
+    """The least-squares slope of centres over their stamps."""
+    t = np.array([s for s, _ in seen], float) / 1e9
+    xy = np.array([c for _, c in seen])
+    t -= t.mean()
+    return (t @ (xy - xy.mean(axis=0))) / float(t @ t)
 
 
 def segments(points_xy: np.ndarray) -> list[np.ndarray]:
@@ -164,28 +177,28 @@ class Movers:
                      for p, (_, _, rng) in zip(np.split(past, cuts), found, strict=True)]
         taken: set[int] = set()
         for (centre, radius, _), seen_moved in zip(found, moved, strict=True):
-            best = self._match(centre, scan.stamp_ns, taken)
+            best = self._match(centre, scan.stamp_ns, taken, seen_moved)
             if best is None:
                 if seen_moved:  # a new track only for what is seen to move
                     self.tracks.append(Track(centre, np.zeros(2), radius, scan.stamp_ns,
-                                             moved=1))
+                                             moved=1, seen=[(scan.stamp_ns, centre)]))
                     taken.add(len(self.tracks) - 1)
                 continue
             t = self.tracks[best]
-            dt = (scan.stamp_ns - t.stamp_ns) / 1e9
-            if dt > 0:
-                measured = (centre - t.position_xy) / dt
-                t.velocity_xy = measured if t.updates == 1 else \
-                    SMOOTHING * measured + (1 - SMOOTHING) * t.velocity_xy
+            t.seen = [(s_, c) for s_, c in t.seen
+                      if scan.stamp_ns - s_ <= HISTORY_S * 1e9] + [(scan.stamp_ns, centre)]
+            if len(t.seen) >= 2 and scan.stamp_ns > t.seen[0][0]:
+                t.velocity_xy = fit_velocity(t.seen)
             t.position_xy, t.radius_m, t.stamp_ns = centre, max(radius, 0.2), scan.stamp_ns
             t.updates += 1
             t.moved += int(seen_moved)
             taken.add(best)
 
-    def _match(self, centre: np.ndarray, stamp_ns: int, taken: set[int]) -> int | None:
+    def _match(self, centre: np.ndarray, stamp_ns: int, taken: set[int],
+               seen_moved: bool) -> int | None:
         best, best_d = None, np.inf
         for k, t in enumerate(self.tracks):
-            if k in taken:
+            if k in taken or (t.moving and not seen_moved):
                 continue
             dt = (stamp_ns - t.stamp_ns) / 1e9
             d = float(np.hypot(*(t.at(stamp_ns) - centre)))

@@ -607,6 +607,40 @@ def test_a_walker_crossing_the_way_is_followed_and_flown_around_where_it_will_be
     assert float(np.hypot(*(at - walker_then))) > 0.6 or speed < 5.0
 
 
+def test_a_walkers_velocity_is_the_line_through_its_places_not_the_last_steps():
+    # GIVEN a walker crossing at 1.5 m/s 6 m ahead, its range jittering 0.1 m either way
+    # from scan to scan (a lidar's noise on the near side of a body)
+    p = planner()
+    for k in range(10):
+        t = T0 + k * 100_000_000
+        x = 6.0 + (0.1 if k % 2 else -0.1)
+        p.step(t, state(t), None, lidar([(x, -3.0 + 1.5 * k * 0.1, 0.25)], stamp=t))
+    # THEN its velocity is its crossing, not the jitter's 2 m/s between two scans
+    movers = p.window.memory.movers.moving
+    assert len(movers) == 1
+    assert movers[0].velocity_xy == pytest.approx([0.0, 1.5], abs=0.3)
+
+
+def test_a_mover_that_leaves_the_scan_is_not_taken_over_by_a_trunk_beside_its_way():
+    # GIVEN a walker crossing at 1.5 m/s 6 m ahead, followed as a mover, and a trunk
+    # 1 m further on beside its way, seen all along
+    p = planner()
+    trunk = (6.5, -1.0, 0.25)
+    for k in range(6):
+        t = T0 + k * 100_000_000
+        p.step(t, state(t), None, lidar([(6.0, -3.0 + 1.5 * k * 0.1, 0.25), trunk], stamp=t))
+    # WHEN the walker leaves the scan (a drone rises out of a pitched scan plane) for two
+    # scans
+    for k in (6, 7):
+        t = T0 + k * 100_000_000
+        p.step(t, state(t), None, lidar([trunk], stamp=t))
+    # THEN the mover is where it walks to, at its speed, not on the trunk
+    movers = p.window.memory.movers.moving
+    assert len(movers) == 1
+    assert movers[0].at(t) == pytest.approx([6.0, -3.0 + 1.5 * 0.7], abs=0.3)
+    assert movers[0].velocity_xy == pytest.approx([0.0, 1.5], abs=0.3)
+
+
 def test_another_vehicle_is_kept_clear_of_where_it_will_be():
     from services.planner.movers import Movers
 
