@@ -21,8 +21,9 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 FILE = HERE / "trajectories.json"
 
-# (planner, world, seed, seconds[, realism]): each planner a few seconds into a world
-# where it acts
+# (planner, world, seed, seconds[, realism[, speed]]): each planner a few seconds into a
+# world where it acts (foam in forest-dense at 10 m/s: where the mover tracker follows
+# trunks that come out from behind others)
 EPISODES: tuple[tuple[Any, ...], ...] = (
     ("foam", "forest", 3, 5.0),
     ("lidar-only", "forest-dense", 4, 5.0),
@@ -37,6 +38,7 @@ EPISODES: tuple[tuple[Any, ...], ...] = (
     ("foam", "bugtrap", 1, 9.0),
     ("foam", "glass", 2, 4.0),
     ("foam", "forest-movers", 2, 4.0, "vehicle"),
+    ("foam", "forest-dense", 2, 4.0, "ideal", 10.0),
 )
 
 
@@ -54,14 +56,14 @@ def platform_key() -> str:
                      f"pybullet {version('pybullet')}"])
 
 
-def fly(planner: str, world: str, seed: int, seconds: float, realism: str = "ideal"
-        ) -> dict[str, Any]:
+def fly(planner: str, world: str, seed: int, seconds: float, realism: str = "ideal",
+        speed_m_s: float = 4.5) -> dict[str, Any]:
     from sim.episode import Episode
     from sim.evaluation import Task, sensors_used
     from sim.inproc import Pipeline
     from sim.worlds import build_world
 
-    task = Task(world, 4.5, planner, seed, overrides=(f"sim.t_max_s={seconds}",
+    task = Task(world, speed_m_s, planner, seed, overrides=(f"sim.t_max_s={seconds}",
                                                       f"sim.realism={realism}"))
     cfg = task.config()
     camera, lidar = sensors_used(cfg)
@@ -84,7 +86,7 @@ def fly(planner: str, world: str, seed: int, seconds: float, realism: str = "ide
     finally:
         ep.close()
     return {"planner": planner, "world": world, "seed": seed, "seconds": seconds,
-            "realism": realism,
+            "realism": realism, **({} if speed_m_s == 4.5 else {"speed_m_s": speed_m_s}),
             "outcome": result.outcome, "trajectory": traj, "frames_sha256": frames.hexdigest(),
             "scans_sha256": scans.hexdigest(), "commands_sha256": commands.hexdigest()}
 

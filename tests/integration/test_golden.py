@@ -23,10 +23,11 @@ ELSEWHERE_M = 0.05
 
 
 @pytest.mark.parametrize("episode", RECORDED["episodes"],
-                         ids=lambda e: f"{e['planner']}-{e['world']}-{e['seed']}")
+                         ids=lambda e: f"{e['planner']}-{e['world']}-{e['seed']}"
+                                       f"-{e.get('speed_m_s', 4.5):g}")
 def test_the_recorded_flight_is_flown_again(episode):
     again = fly(episode["planner"], episode["world"], episode["seed"], episode["seconds"],
-                episode.get("realism", "ideal"))
+                episode.get("realism", "ideal"), episode.get("speed_m_s", 4.5))
     want, got = np.array(episode["trajectory"]), np.array(again["trajectory"])
     assert again["outcome"] == episode["outcome"]
     assert got.shape == want.shape
