@@ -14,8 +14,8 @@ lies nearest (within ``GATE_M`` plus what a mover could have moved); a mover's t
 takes only segments that moved in (a mover that leaves the scan -- a drone the pitched
 scan plane passes under -- would otherwise pass to the trunk beside its way and fly on as
 that trunk). A track's velocity is the least-squares line through its centres over the
-last ``HISTORY_S`` (the difference of two scans' centres carries twice a return's noise
-over a tenth of a second: metres a second). A track seen to have moved in at
+last ``HISTORY_S`` (the difference of two scans' centres carries both scans' noise over
+a tenth of a second: metres a second). A track seen to have moved in at
 ``CONFIRM_UPDATES`` updates, at a speed of ``MOVING_M_S`` at least, is a mover: the
 dynamic window keeps every candidate trajectory -- its stop and a dwell after it
 included -- clear of where each mover will be at each instant
@@ -187,7 +187,7 @@ class Movers:
             t = self.tracks[best]
             t.seen = [(s_, c) for s_, c in t.seen
                       if scan.stamp_ns - s_ <= HISTORY_S * 1e9] + [(scan.stamp_ns, centre)]
-            if len(t.seen) >= 2 and scan.stamp_ns > t.seen[0][0]:
+            if scan.stamp_ns > t.seen[0][0]:  # two stamps at least
                 t.velocity_xy = fit_velocity(t.seen)
             t.position_xy, t.radius_m, t.stamp_ns = centre, max(radius, 0.2), scan.stamp_ns
             t.updates += 1

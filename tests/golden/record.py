@@ -20,6 +20,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 FILE = HERE / "trajectories.json"
+SPEED_M_S = 4.5  # an episode's speed unless it says another (and then it is recorded)
 
 # (planner, world, seed, seconds[, realism[, speed]]): each planner a few seconds into a
 # world where it acts (foam in forest-dense at 10 m/s: where the mover tracker follows
@@ -57,7 +58,7 @@ def platform_key() -> str:
 
 
 def fly(planner: str, world: str, seed: int, seconds: float, realism: str = "ideal",
-        speed_m_s: float = 4.5) -> dict[str, Any]:
+        speed_m_s: float = SPEED_M_S) -> dict[str, Any]:
     from sim.episode import Episode
     from sim.evaluation import Task, sensors_used
     from sim.inproc import Pipeline
@@ -86,7 +87,7 @@ def fly(planner: str, world: str, seed: int, seconds: float, realism: str = "ide
     finally:
         ep.close()
     return {"planner": planner, "world": world, "seed": seed, "seconds": seconds,
-            "realism": realism, **({} if speed_m_s == 4.5 else {"speed_m_s": speed_m_s}),
+            "realism": realism, **({} if speed_m_s == SPEED_M_S else {"speed_m_s": speed_m_s}),
             "outcome": result.outcome, "trajectory": traj, "frames_sha256": frames.hexdigest(),
             "scans_sha256": scans.hexdigest(), "commands_sha256": commands.hexdigest()}
 

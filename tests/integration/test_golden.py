@@ -14,7 +14,7 @@ import json
 import numpy as np
 import pytest
 
-from tests.golden.record import FILE, fly, platform_key
+from tests.golden.record import FILE, SPEED_M_S, fly, platform_key
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -24,10 +24,10 @@ ELSEWHERE_M = 0.05
 
 @pytest.mark.parametrize("episode", RECORDED["episodes"],
                          ids=lambda e: f"{e['planner']}-{e['world']}-{e['seed']}"
-                                       f"-{e.get('speed_m_s', 4.5):g}")
+                                       f"-{e.get('speed_m_s', SPEED_M_S):g}")
 def test_the_recorded_flight_is_flown_again(episode):
     again = fly(episode["planner"], episode["world"], episode["seed"], episode["seconds"],
-                episode.get("realism", "ideal"), episode.get("speed_m_s", 4.5))
+                episode.get("realism", "ideal"), episode.get("speed_m_s", SPEED_M_S))
     want, got = np.array(episode["trajectory"]), np.array(again["trajectory"])
     assert again["outcome"] == episode["outcome"]
     assert got.shape == want.shape
