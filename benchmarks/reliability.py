@@ -49,6 +49,7 @@ import argparse
 import math
 import os
 import random
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -440,6 +441,7 @@ def soak(minutes: float) -> dict:
                  "collisions": sum(r["outcome"] == "collision" for r in results),
                  "outcomes": [r["outcome"] for r in results],
                  "times_s": [round(r["time_s"], 1) for r in results]}
+    keep_logs(run_dir, out, not results or out["successes"] < len(results))
     warm = 6  # samples every 10 s: after the first minute
     for name, values in sorted(rss.items()):
         if len(values) > warm:
@@ -503,18 +505,29 @@ def first_after(events, pred, since: float, origin: float | None = None) -> floa
 
 def flight_result(run_dir: Path, out: dict) -> np.ndarray | None:
     """The episode's outcome, time and clearance into ``out``; its trajectory (t, x, y, z,
-    speed, yaw), or None when the sim wrote no result."""
+    speed, yaw), or None when the sim wrote no result. The services' logs in ``run_dir``
+    are kept (``out["logs"]``) only for a flight that did not succeed."""
     import json
 
     path = run_dir / "result.json"
     if not path.exists():
         out["outcome"] = "no result"
+        keep_logs(run_dir, out, True)
         return None
     record = json.loads(path.read_text())
     r = record["result"]
     out["outcome"], out["min_clearance_m"] = r["outcome"], round(r["min_clearance_m"], 2)
     out["time_s"] = round(r["time_s"], 1)
+    keep_logs(run_dir, out, r["outcome"] != "success")
     return np.array(record["trajectory"])
+
+
+def keep_logs(run_dir: Path, out: dict, keep: bool) -> None:
+    """A run's folder named in ``out`` to read, or removed (a matrix a day fills /tmp)."""
+    if keep:
+        out["logs"] = str(run_dir)
+    else:
+        shutil.rmtree(run_dir, ignore_errors=True)
 
 
 def below_half_m_s_after(traj: np.ndarray, t0_s: float) -> float | None:
