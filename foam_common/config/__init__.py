@@ -98,9 +98,11 @@ PLANNER_PRESETS: dict[str, tuple[str, ...]] = {
     "lidar-only": (*FOAM, "planner.w_camera=0", "planner.w_lidar=1"),
     # a vehicle without a lidar: the camera alone must range what stands on the ground, and
     # a trunk's bark 0.6-1.5 m above and below the camera's height ranges it far more often
-    # (docs/algorithm.md, "The obstacle band"); with a lidar the wider band only slows it
+    # (docs/algorithm.md, "The obstacle band"); with a lidar the wider band only slows it.
+    # Its obstacles are all it avoids: one more agreeing depth before a feature is one
+    # (docs/algorithm.md, "Without a lidar")
     "camera-only": (*FOAM, "planner.w_camera=1", "planner.w_lidar=0",
-                    "camera.obstacle_band_m=1.5"),
+                    "camera.obstacle_band_m=1.5", "camera.depth_confirmations=3"),
     "straight": ("planner.mode=straight",),
     "oracle": ("planner.mode=oracle",),
     # the baselines, with their defaults and with a forest's parameters

@@ -115,6 +115,8 @@ def test_the_camera_alone_counts_a_taller_slice_of_the_world_as_obstacles():
     assert alone.camera.obstacle_band_m == 1.5 and fused.camera.obstacle_band_m == 0.6
     # ... and the ground stays no obstacle below it at the default 2 m altitude
     assert alone.planner.altitude_m - alone.camera.obstacle_band_m > alone.camera.ground_margin_m
+    # its obstacles are all it avoids: one more agreeing depth than beside a lidar
+    assert alone.camera.depth_confirmations == fused.camera.depth_confirmations + 1
 
 
 @pytest.mark.parametrize("override, message", [
