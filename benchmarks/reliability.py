@@ -41,6 +41,9 @@ the Zenoh router (``foam-router``, ``foam up --router``) killed with SIGKILL at 
 started again 1 s later. Figures: the outcome, the closest approach, what the vehicle did
 and how fast (to the reduced speed cap, to the link streaming again, the autopilot's own
 failsafes seen in the sim's log).
+
+A soak, kill or fault flight that did not succeed keeps its services' logs in the folder
+its row names (``logs``); the others' folders are removed.
 """
 
 from __future__ import annotations
