@@ -4,13 +4,14 @@
                                                  [SECTION.FIELD=VALUE ...]
 
 Every camera frame, each consistent feature tracked over the full ``depth_frames`` is cast
-as a pybullet ray from the camera's pose along its bearing; where the ray meets an obstacle
-or the ground 1.5-9 m away, the parallax that true point has between the two frames (the
-angle the two camera positions subtend at it) is set against the parallax the camera
-measured (the angle between the feature's two rays). Reported per surface (ground, trunk, limb by
-distance) as medians and deciles of measured / true (a ratio below 1 ranges the feature
-too far), and how far the limb (the one hit, in a flight) was when the camera first had an
-obstacle feature on it.
+as a pybullet ray from the camera's true pose along its bearing (the sim's truth: with the
+realism profile's state estimate the camera's own poses are off); where the ray meets an
+obstacle or the ground 1.5-9 m away, the parallax that true point has between the two
+frames (the angle the two true camera positions subtend at it) is set against the parallax
+the camera measured (the angle between the feature's two rays). Reported per surface
+(ground, trunk, limb by distance) as medians and deciles of measured / true (a ratio below
+1 ranges the feature too far), and how far the limb (the one hit, in a flight) was when the
+camera first had an obstacle feature on it.
 
 Without ``--flight``: the vehicle flies straight at 3 m/s, level, towards a limb crossing
 its way 12 m ahead, 0.25 m above it, with two trunks beside the way, until it hits it; for
@@ -22,6 +23,7 @@ the limb 0.16 m thick (the ``forest-limbs`` limb) and 0.4 m thick, in ``--limb-t
 from __future__ import annotations
 
 import argparse
+import bisect
 import math
 from typing import Any
 
@@ -31,6 +33,7 @@ from report import report
 
 import services.camera.core as camera_core
 from foam_common.config import load_config, planner_preset
+from foam_common.frames import enu_from_flu
 from foam_common.messages import SectorOccupancy, VehicleState, VelocityCommand
 from services.camera.core import CameraCore, perceive_image
 from sim.episode import Episode
@@ -49,11 +52,16 @@ class Parallax:
         # per limb, the farthest it was when one of its features was an obstacle
         self.limb_obstacle_at_m: dict[str, float] = {}
         self._seen: dict = {}
+        # the truth, not the estimate the camera had: with the realism profile's state
+        # estimate the rays are cast from where the camera really was
+        self._truth: list[VehicleState] = []
+        self._truth_ns: list[int] = []
+        self._frame_stamps: list[int] = []  # per frame the core took, its stamp
+        self._mount_m = cfg.camera.mount_forward_m
         self._original = camera_core.feature_depths
 
-        def keep_cameras(*args, **kw):  # where each feature was first seen from
-            self._seen.update(c_old=args[5].copy(), c_now=np.array(args[3].position_enu_m),
-                              age=kw.get("old_group"))
+        def keep_cameras(*args, **kw):  # how many frames back each feature was first seen
+            self._seen.update(age=kw.get("old_group"))
             return self._original(*args, **kw)
 
         camera_core.feature_depths = keep_cameras
@@ -61,11 +69,36 @@ class Parallax:
     def close(self) -> None:
         camera_core.feature_depths = self._original
 
-    def frame(self, yaw_rad: float) -> None:
-        fd = self.core.last_depth
-        if fd is None or not len(fd.metric) or "c_now" not in self._seen:
+    def note_truth(self, state: VehicleState) -> None:
+        """The truth at a tick (once a tick: a later note of the same tick is skipped)."""
+        if self._truth_ns and self._truth_ns[-1] == state.stamp_ns:
             return
-        c1, c_old, age = self._seen["c_now"], self._seen["c_old"], self._seen["age"]
+        self._truth.append(state)
+        self._truth_ns.append(state.stamp_ns)
+
+    def _true_at(self, stamp_ns: int) -> tuple[np.ndarray, float]:
+        """The camera's true centre and the vehicle's true yaw at ``stamp_ns`` (the truth
+        nearest it)."""
+        stamps = self._truth_ns
+        i = min(bisect.bisect_left(stamps, stamp_ns), len(stamps) - 1)
+        if i and stamp_ns - stamps[i - 1] < stamps[i] - stamp_ns:
+            i -= 1
+        s = self._truth[i]
+        forward = enu_from_flu(s.roll_rad, s.pitch_rad, s.yaw_rad)[:, 0]
+        return np.array(s.position_enu_m) + forward * self._mount_m, s.yaw_rad
+
+    def frame(self, stamp_ns: int) -> None:
+        """After the core took the frame stamped ``stamp_ns``."""
+        self._frame_stamps.append(stamp_ns)
+        fd = self.core.last_depth
+        if fd is None or not len(fd.metric) or "age" not in self._seen or not self._truth:
+            return
+        age = self._seen["age"]
+        c1, yaw_rad = self._true_at(stamp_ns)
+        if len(self._frame_stamps) <= int(age.max(initial=0)):
+            return
+        back = {int(a): self._true_at(self._frame_stamps[-1 - a])[0] for a in np.unique(age)}
+        c_old = np.array([back[int(a)] for a in age])
         az = fd.bearing_rad + yaw_rad
         d = np.stack([np.cos(fd.elevation_rad) * np.cos(az),
                       np.cos(fd.elevation_rad) * np.sin(az), np.sin(fd.elevation_rad)], axis=1)
@@ -117,8 +150,9 @@ def straight(overrides: list[str], limb_radius_m: float, texture: str) -> dict:
         while True:
             image, _ = ep.sensors()
             state = ep.state()
+            measure.note_truth(ep.truth())
             if image is not None and perceive_image(core, image, tuple(states[-2:])):
-                measure.frame(state.yaw_rad)
+                measure.frame(image.stamp_ns)
             states.append(state)
             ep.apply(VelocityCommand(ep.time_ns, 1, ep.time_ns, 3.0, 0.0, 0.0, 2.0, False))
             if ep.advance():
@@ -134,13 +168,11 @@ def flight(overrides: list[str], world_name: str, seed: int) -> dict:
     ep = Episode(build_world(world_name, seed), cfg)
     pipe = Pipeline(cfg)
     measure = Parallax(ep, pipe.camera, cfg)
-    yaw = [0.0]
 
     def tap(_key: str, msg: Any) -> None:
-        if isinstance(msg, VehicleState):
-            yaw[0] = msg.yaw_rad
-        elif isinstance(msg, SectorOccupancy) and msg.source == "camera":
-            measure.frame(yaw[0])
+        measure.note_truth(ep.truth())  # the tick's first message: before its frame's
+        if isinstance(msg, SectorOccupancy) and msg.source == "camera":
+            measure.frame(msg.stamp_ns)
 
     try:
         r = pipe.run(ep, tap=tap)
