@@ -41,6 +41,10 @@ from sim.inproc import Pipeline
 from sim.worlds import Cylinder, Limb, World, build_world
 
 RANGE_M = (1.5, 9.0)
+# the rays pass through the vehicle's own body (in a collision group of its own): a frame
+# handed over late was taken from where that body is by now
+OWN_BODY_GROUP = 4
+NOT_OWN_BODY = 0xFFFF & ~OWN_BODY_GROUP
 
 
 class Parallax:
@@ -65,6 +69,9 @@ class Parallax:
             return self._original(*args, **kw)
 
         camera_core.feature_depths = keep_cameras
+        # (it still collides with everything: the pairs test each other's group and mask)
+        pb.setCollisionFilterGroupMask(ep.quad.body, -1, OWN_BODY_GROUP, 0xFFFF,
+                                       physicsClientId=ep.scene.cid)
 
     def close(self) -> None:
         camera_core.feature_depths = self._original
@@ -103,7 +110,7 @@ class Parallax:
         d = np.stack([np.cos(fd.elevation_rad) * np.cos(az),
                       np.cos(fd.elevation_rad) * np.sin(az), np.sin(fd.elevation_rad)], axis=1)
         hits = pb.rayTestBatch([list(c1 + 0.05 * x) for x in d], [list(c1 + 30.0 * x) for x in d],
-                               physicsClientId=self.ep.scene.cid)
+                               collisionFilterMask=NOT_OWN_BODY, physicsClientId=self.ep.scene.cid)
         for i, h in enumerate(hits):
             if h[0] < 0:
                 continue
