@@ -117,6 +117,11 @@ class Pose:
     def enu_from_flu(self) -> np.ndarray:
         return enu_from_flu(self.roll_rad, self.pitch_rad, self.yaw_rad)
 
+    def ahead(self, forward_m: float) -> Pose:
+        """The same attitude ``forward_m`` along the body's nose (a sensor mounted there)."""
+        return dataclasses.replace(self, position_enu_m=self.position_enu_m +
+                                   self.enu_from_flu()[:, 0] * forward_m)
+
 
 def pose_at(states: Sequence[VehicleState], stamp_ns: int) -> Pose:
     """The pose at ``stamp_ns``, run ahead from the newest of ``states`` (oldest first).

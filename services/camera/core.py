@@ -260,8 +260,7 @@ class CameraCore:
         self.replenish()
         hfov = self.hfov
         if pose is not None and self.cfg.mount_forward_m:  # the camera's own centre
-            pose = dataclasses.replace(pose, position_enu_m=pose.position_enu_m +
-                                       pose.enu_from_flu()[:, 0] * self.cfg.mount_forward_m)
+            pose = pose.ahead(self.cfg.mount_forward_m)
         if self._frames and self._frames[-1][0].shape != frame.shape:
             self.reset()  # a resolution change invalidates every track
         prev = self._frames[-1][0] if self._frames else None
