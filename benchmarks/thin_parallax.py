@@ -23,8 +23,8 @@ the limb 0.16 m thick (the ``forest-limbs`` limb) and 0.4 m thick, in ``--limb-t
 from __future__ import annotations
 
 import argparse
-import bisect
 import math
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -33,7 +33,7 @@ from report import report
 
 import services.camera.core as camera_core
 from foam_common.config import load_config, planner_preset
-from foam_common.frames import enu_from_flu
+from foam_common.frames import Pose, pose_at
 from foam_common.messages import SectorOccupancy, VehicleState, VelocityCommand
 from services.camera.core import CameraCore, perceive_image
 from sim.episode import Episode
@@ -45,6 +45,7 @@ RANGE_M = (1.5, 9.0)
 # handed over late was taken from where that body is by now
 OWN_BODY_GROUP = 4
 NOT_OWN_BODY = 0xFFFF & ~OWN_BODY_GROUP
+TRUTH_HELD = 120  # ticks of the truth held (4 s at 30 Hz): a late frame's oldest is older
 
 
 class Parallax:
@@ -58,9 +59,10 @@ class Parallax:
         self._seen: dict = {}
         # the truth, not the estimate the camera had: with the realism profile's state
         # estimate the rays are cast from where the camera really was
-        self._truth: list[VehicleState] = []
-        self._truth_ns: list[int] = []
-        self._frame_stamps: list[int] = []  # per frame the core took, its stamp
+        self._truth: deque[VehicleState] = deque(maxlen=TRUTH_HELD)
+        # per frame the core holds (its oldest first), its stamp
+        self._frame_stamps: deque[int] = deque(
+            maxlen=max(cfg.camera.flow_frames, cfg.camera.depth_frames) + 1)
         self._mount_m = cfg.camera.mount_forward_m
         self._original = camera_core.feature_depths
 
@@ -78,21 +80,12 @@ class Parallax:
 
     def note_truth(self, state: VehicleState) -> None:
         """The truth at a tick (once a tick: a later note of the same tick is skipped)."""
-        if self._truth_ns and self._truth_ns[-1] == state.stamp_ns:
-            return
-        self._truth.append(state)
-        self._truth_ns.append(state.stamp_ns)
+        if not self._truth or self._truth[-1].stamp_ns != state.stamp_ns:
+            self._truth.append(state)
 
-    def _true_at(self, stamp_ns: int) -> tuple[np.ndarray, float]:
-        """The camera's true centre and the vehicle's true yaw at ``stamp_ns`` (the truth
-        nearest it)."""
-        stamps = self._truth_ns
-        i = min(bisect.bisect_left(stamps, stamp_ns), len(stamps) - 1)
-        if i and stamp_ns - stamps[i - 1] < stamps[i] - stamp_ns:
-            i -= 1
-        s = self._truth[i]
-        forward = enu_from_flu(s.roll_rad, s.pitch_rad, s.yaw_rad)[:, 0]
-        return np.array(s.position_enu_m) + forward * self._mount_m, s.yaw_rad
+    def _true_at(self, stamp_ns: int) -> Pose:
+        """The camera's true pose at ``stamp_ns``."""
+        return pose_at(self._truth, stamp_ns).ahead(self._mount_m)
 
     def frame(self, stamp_ns: int) -> None:
         """After the core took the frame stamped ``stamp_ns``."""
@@ -101,12 +94,14 @@ class Parallax:
         if fd is None or not len(fd.metric) or "age" not in self._seen or not self._truth:
             return
         age = self._seen["age"]
-        c1, yaw_rad = self._true_at(stamp_ns)
         if len(self._frame_stamps) <= int(age.max(initial=0)):
             return
-        back = {int(a): self._true_at(self._frame_stamps[-1 - a])[0] for a in np.unique(age)}
+        now = self._true_at(stamp_ns)
+        c1 = now.position_enu_m
+        back = {int(a): self._true_at(self._frame_stamps[-1 - a]).position_enu_m
+                for a in np.unique(age)}
         c_old = np.array([back[int(a)] for a in age])
-        az = fd.bearing_rad + yaw_rad
+        az = fd.bearing_rad + now.yaw_rad
         d = np.stack([np.cos(fd.elevation_rad) * np.cos(az),
                       np.cos(fd.elevation_rad) * np.sin(az), np.sin(fd.elevation_rad)], axis=1)
         hits = pb.rayTestBatch([list(c1 + 0.05 * x) for x in d], [list(c1 + 30.0 * x) for x in d],
