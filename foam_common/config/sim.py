@@ -106,10 +106,16 @@ class RealismConfig:
                           hi=50.0)
     glitch_s: float = opt(3.0, "a glitch's mean duration, after which the estimate steps "
                           "back", lo=0.1, hi=600.0)
-    velocity_sigma_m_s: float = opt(0.05, "velocity noise, 1 sigma per axis (u-blox M8: "
+    velocity_sigma_m_s: float = opt(0.05, "velocity error, 1 sigma per axis (u-blox M8: "
                                     "0.05 m/s)", lo=0.0, hi=5.0)
-    attitude_sigma_deg: float = opt(0.3, "roll, pitch and yaw noise, 1 sigma", lo=0.0,
+    attitude_sigma_deg: float = opt(0.3, "roll, pitch and yaw error, 1 sigma", lo=0.0,
                                     hi=10.0)
+    error_tau_s: float = opt(2.0, "the velocity and attitude errors' correlation time "
+                             "(the EKF integrates the IMU and corrects with the GPS and "
+                             "compass a few times a second: from one state to the next its "
+                             "output is smooth, the PX4 flight log of the test data moves "
+                             "0.001 deg and 0.0002 m/s at 30 Hz, and its error wanders "
+                             "over seconds)", lo=0.01, hi=3600.0)
     yaw_bias_sigma_deg: float = opt(1.0, "the heading's bias over a flight, 1 sigma (EKF2 "
                                     "fusing the compass and, in flight, the GPS velocity)",
                                     lo=0.0, hi=30.0)

@@ -234,6 +234,9 @@ class LidarCore:
         climbs = np.isfinite(over)
         if climbs.any():
             np.minimum.at(polar_seen, polar_index[climbs], over[climbs].astype(np.float32))
+        # a bin no beam fell in saw nothing: a turn de-skewed while the vehicle yaws leaves
+        # a gap at the seam (at 120 deg/s, 12 deg), which would read as free to the horizon
+        polar_seen[np.bincount(polar_index, minlength=POLAR_BINS)[:POLAR_BINS] == 0] = 0.0
         if blind_scan:  # a lidar that measures nothing sees nothing all round
             polar_seen[:] = 0.0
         self._seq += 1

@@ -108,6 +108,33 @@ def test_a_rotating_lidar_skews_a_wall_and_the_lidar_core_puts_it_back():
         ep.close()
 
 
+def test_a_turn_taken_while_yawing_sees_no_free_space_through_the_walls():
+    # GIVEN walls all round 6 m away, the vehicle yawing at 2 rad/s: the de-skewed turn
+    # leaves bearings at its seam that no beam looked along
+    walls = (Box(6.2, 0.0, 0.4, 13.0, 4.0), Box(-6.2, 0.0, 0.4, 13.0, 4.0),
+             Box(0.0, 6.2, 13.0, 0.4, 4.0), Box(0.0, -6.2, 13.0, 0.4, 4.0))
+    ep = Episode(field(boxes=walls), config("realism.lidar_rotation=true"))
+    try:
+        launch(ep, 0.0, yaw_rate=2.0)
+        states, scans = [], []
+        for _ in range(5):
+            _, scan = ep.sensors()
+            if scan is not None:
+                scans.append(scan)
+            states.append(ep.state())
+            hold(ep, 0.0, ep.truth().yaw_rad + 0.5)
+            ep.advance()
+        occ = perceive_scan(LidarCore(ep.config.lidar, ep.config.sectors), scans[0], states)
+        r = np.asarray(occ.polar_range_m, np.float64)
+        seen = np.minimum(r, np.asarray(occ.polar_seen_m, np.float64))
+        # THEN there is such a seam (bins without a return) ...
+        assert (~np.isfinite(r)).sum() >= 5
+        # ... and no bearing reads as seen free beyond the walls (at most 6 * sqrt 2 m)
+        assert seen.max() < 8.7
+    finally:
+        ep.close()
+
+
 def test_a_mover_is_where_it_is_in_each_scan():
     # GIVEN a walker crossing 6 m ahead at 1.5 m/s
     walker = Mover("walker", 6.0, -4.0, 6.0, 4.0, 1.5, 0.25, height_m=2.5)
@@ -244,6 +271,30 @@ def test_the_planner_gets_a_delayed_estimate_with_errors_and_steps():
         assert 0.05 < float(np.median(errors)) < 2.0
         assert abs(float(np.median(yaw_err))) == pytest.approx(abs(ep.estimate.yaw_bias),
                                                                  abs=0.01)
+    finally:
+        ep.close()
+
+
+def test_the_estimates_velocity_and_attitude_errors_wander_smoothly():
+    # GIVEN the estimate with large velocity and attitude errors, the vehicle hovering
+    ep = Episode(field(), config("realism.state_estimate=true", "realism.glitch_m=0",
+                                 "realism.attitude_sigma_deg=2", "realism.yaw_bias_sigma_deg=0",
+                                 "realism.velocity_sigma_m_s=0.5"))
+    try:
+        truths, yaw_err, vx_err = {}, [], []
+        for _ in range(30 * 30):
+            truths[ep.stamp_ns] = ep.truth()
+            est = ep.state()
+            valid = truths[est.stamp_ns]  # the truth the delayed estimate is of
+            yaw_err.append(est.yaw_rad - valid.yaw_rad)
+            vx_err.append(est.velocity_enu_m_s[0] - valid.velocity_enu_m_s[0])
+            hold(ep)
+            ep.advance()
+        for err, sigma in ((np.degrees(yaw_err), 2.0), (np.array(vx_err), 0.5)):
+            # THEN from one state to the next the error barely moves (white noise of that
+            # sigma would jump 1.4 sigma), yet over the flight it spans its sigma
+            assert float(np.std(np.diff(err))) < 0.4 * sigma
+            assert 0.3 * sigma < float(np.std(err)) < 2.0 * sigma
     finally:
         ep.close()
 
