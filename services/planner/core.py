@@ -47,6 +47,7 @@ from services.planner.window import DynamicWindow
 
 CRUISE_WITHIN_RAD = math.radians(10.0)  # a course this close to the desired one is "cruise"
 CLIMB_FIRST_FRACTION = 0.5  # below this share of the mission altitude: climb, do not travel
+SETTLE_S = 1.0  # within the acceptance radius, the goal is closed at its distance per second
 
 
 @dataclass(frozen=True)
@@ -172,7 +173,11 @@ class PlannerCore:
             p, blind, sensors = fuse(camera, lidar, cfg.w_camera, cfg.w_lidar,
                                      cfg.unknown_as_occupied and cfg.mode != "paper")
         if dist <= goal.acceptance_radius_m:
-            cmd = self._command(now_ns, source_ns, 0.0, yaw, yaw, altitude, hold=True)
+            # settle on the goal itself, not where the circle was met: held at its edge, a
+            # vehicle whose estimate is off by half a metre is truly outside it for good
+            course = math.atan2(*(goal_xy - pos)[::-1])
+            cmd = self._command(now_ns, source_ns, min(dist / SETTLE_S, cruise), course, yaw,
+                                altitude)
             return self._output(now_ns, cmd, "arrived", sensors, "within acceptance radius",
                                 source_ns, dist=dist)
         goal_bearing = wrap_angle(math.atan2(*(goal_xy - pos)[::-1]) - yaw)

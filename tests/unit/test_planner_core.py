@@ -168,10 +168,14 @@ def test_unknown_camera_sector_takes_the_lidar_value_alone():
     assert sensors == "camera-only" and blind[4]
 
 
-def test_arrival_holds_position():
+def test_arrival_settles_on_the_goal_itself():
     pl = planner()
+    # half a metre short of the goal at (40, 0), inside its 1 m circle
     out = pl.step(T0, state(x=39.5), occ("camera", [0] * 9), occ("lidar", [0] * 9))
-    assert out.decision.mode == "arrived" and out.command.hold
+    assert out.decision.mode == "arrived" and not out.command.hold
+    # on to its centre, slowly: where it stops is then as good as the estimate
+    assert out.command.speed_m_s == pytest.approx(0.5)
+    assert out.command.course_rad == pytest.approx(0.0, abs=1e-9)
     # and reports the sensors it is using, not a fixed "fused"
     out = pl.step(T0, state(x=39.5), None, occ("lidar", [0] * 9))
     assert out.decision.mode == "arrived" and out.decision.sensors == "lidar-only"
