@@ -172,15 +172,15 @@ class PlannerCore:
         else:  # the paper fuses eq. 3 as written; foam sets aside what the camera cannot judge
             p, blind, sensors = fuse(camera, lidar, cfg.w_camera, cfg.w_lidar,
                                      cfg.unknown_as_occupied and cfg.mode != "paper")
+        to_goal = math.atan2(*(goal_xy - pos)[::-1])
         if dist <= goal.acceptance_radius_m:
             # settle on the goal itself, not where the circle was met: held at its edge, a
             # vehicle whose estimate is off by half a metre is truly outside it for good
-            course = math.atan2(*(goal_xy - pos)[::-1])
-            cmd = self._command(now_ns, source_ns, min(dist / SETTLE_S, cruise), course, yaw,
+            cmd = self._command(now_ns, source_ns, min(dist / SETTLE_S, cruise), to_goal, yaw,
                                 altitude)
             return self._output(now_ns, cmd, "arrived", sensors, "within acceptance radius",
                                 source_ns, dist=dist)
-        goal_bearing = wrap_angle(math.atan2(*(goal_xy - pos)[::-1]) - yaw)
+        goal_bearing = wrap_angle(to_goal - yaw)
         if state.position_enu_m[2] < CLIMB_FIRST_FRACTION * altitude:
             # just taken off (or sagging badly): near the ground the lidar sees the ground
             # and the camera the grass; climb on the spot before going anywhere
