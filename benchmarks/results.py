@@ -31,6 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from foam_cli.evaluate import parse_seeds  # noqa: E402
+from foam_common.config import SimConfig  # noqa: E402
 from sim.metrics import aggregate  # noqa: E402
 
 GOLDEN = REPO / "tests/golden/trajectories.json"
@@ -41,6 +42,9 @@ FACTORS = ("lidar_rotation", "lidar_returns", "camera_blur", "camera_rolling_shu
 CAMERA_FACTORS = {f for f in FACTORS if f.startswith("camera")}
 FACTOR_SPEEDS = (4.5, 10.0)
 FACTOR_SEEDS = "0-4"
+SIM_CAMERA = SimConfig().camera_resolution  # what every other table flies
+VEHICLE_CAMERA = "640x480"  # deploy/config/vehicle.toml's camera, the paper's resolution
+AT_VEHICLE_CAMERA = f"sim.camera_resolution={VEHICLE_CAMERA}"
 
 
 @dataclass(frozen=True)
@@ -93,6 +97,14 @@ def published() -> list[Table]:
         Table("oracle-other-worlds", ("pole", "bugtrap", "town"), (7.0, 10.0), ("oracle",),
               "0-4", about="the limit for the baselines at speed"),
     ]
+    tables += [  # the camera's planners again at the vehicle's resolution
+        Table(f"foam-{VEHICLE_CAMERA}", ("forest", "forest-dense", "glass", "forest-limbs"),
+              (4.5,), ("foam",), "0-9", sets=(AT_VEHICLE_CAMERA,),
+              about="foam at the vehicle's camera resolution, ideal world"),
+        Table(f"camera-only-{VEHICLE_CAMERA}", forests, (4.5,), ("camera-only",), "0-9",
+              sets=(AT_VEHICLE_CAMERA,),
+              about="no lidar at the vehicle's camera resolution, ideal world"),
+    ]
     for f in FACTORS:  # each realism factor alone, against the ideal and the whole profile
         planners = ("foam",) if f in CAMERA_FACTORS else ("foam", "lidar-only")
         tables.append(Table(f"factor-{f}", ("forest",), FACTOR_SPEEDS, planners, FACTOR_SEEDS,
@@ -106,7 +118,9 @@ def quick() -> list[Table]:
             Table("forests-vehicle", ("pole",), (4.5,), ("lidar-only",), "0-1", "vehicle"),
             Table("baselines", ("pole",), (4.5,), ("px4-cp", "straight"), "0-1"),
             Table(f"factor-{FACTORS[-1]}", ("pole",), (4.5,), ("lidar-only",), "0-1",
-                  sets=(f"realism.{FACTORS[-1]}=true",))]
+                  sets=(f"realism.{FACTORS[-1]}=true",)),
+            Table(f"foam-{VEHICLE_CAMERA}", ("pole",), (4.5,), ("lidar-only",), "0-1",
+                  sets=(AT_VEHICLE_CAMERA,))]
 
 
 # ---------------------------------------------------------------- flying
@@ -261,6 +275,34 @@ def factor_table(flown: Sequence[Flown]) -> str:
     return "\n".join([head, "|---|" + "---|" * 2 * len(speeds), *rows]) + "\n"
 
 
+def one_cell(episodes: Sequence[dict], world: str, planner: str, speed_m_s: float,
+             seeds: set[int]) -> str:
+    c = aggregate([e for e in episodes if e["world"] == world and e["seed"] in seeds and
+                   e["planner"] == planner and e["speed_m_s"] == speed_m_s])
+    return cell_text(c[0] if c else None)
+
+
+def resolution_table(flown: Sequence[Flown]) -> str:
+    """Each cell flown at the vehicle's camera resolution, beside the same cell (the same
+    seeds) at the sim's default."""
+    default = list({e["key"]: e for f in flown if not f.table.sets and
+                    f.table.realism == "ideal" for e in f.episodes}.values())
+    lines = [f"| world | planner | {SIM_CAMERA} (the sim's default) | {VEHICLE_CAMERA} |",
+             "|---|---|---|---|"]
+    for f in flown:
+        if AT_VEHICLE_CAMERA not in f.table.sets:
+            continue
+        seeds = set(parse_seeds(f.table.seeds))
+        for w in f.table.worlds:
+            for planner in f.table.planners:
+                for v in f.table.speeds:
+                    speed = f" {v:g} m/s" if len(f.table.speeds) > 1 else ""
+                    lines.append(f"| `{w}`{speed} | `{planner}` | "
+                                 f"{one_cell(default, w, planner, v, seeds)} | "
+                                 f"{one_cell(f.episodes, w, planner, v, seeds)} |")
+    return "\n".join(lines) + "\n"
+
+
 def write(flown: Sequence[Flown], path: Path, pictures: Path | None) -> None:
     worlds = []
     for f in flown:
@@ -308,6 +350,12 @@ world of true pose and instantaneous sensors, `vehicle` the realism profile
                    "and all of them (`--realism vehicle`). A lidar-only planner renders no "
                    "camera, so the camera's factors have no row for it.\n\n" +
                    factor_table(flown))
+    if any(AT_VEHICLE_CAMERA in f.table.sets for f in flown):
+        out.append(f"\n## At the vehicle's camera resolution\n\nEvery table above flies the "
+                   f"sim's {SIM_CAMERA} camera (it renders twice as fast); the vehicle's "
+                   f"camera is {VEHICLE_CAMERA} (`deploy/config/vehicle.toml`, the paper's). "
+                   f"The planners that read the camera, the same seeds, ideal world "
+                   f"(`--camera {VEHICLE_CAMERA}`):\n\n" + resolution_table(flown))
     out.append("\n## The commands\n\nEach table, as `python benchmarks/results.py --table "
                "NAME` runs it (the commit it was flown at in brackets):\n")
     for f in flown:

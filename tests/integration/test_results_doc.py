@@ -27,6 +27,10 @@ def test_the_generator_flies_its_tables_and_writes_the_document(tmp_path):
     assert results.main(["--quick", "--runs", str(tmp_path / "runs"), "--out", str(doc)]) == 0
     text = doc.read_text()
     assert "## `pole`" in text and "## What each realism factor costs" in text
+    # the vehicle's camera resolution: each cell beside the same seeds at the sim's default
+    at_vehicle = text.split("## At the vehicle's camera resolution")[1].split("##")[0]
+    row = next(line for line in at_vehicle.splitlines() if line.startswith("| `pole`"))
+    assert row.startswith("| `pole` | `lidar-only` | 100 % (34–100)") and row.count("100 %") == 2
     rows = [line for line in text.splitlines() if line.startswith("| `")]
     # a row per planner and world profile; the oracle measures itself at 1
     assert any(r.startswith("| `oracle` | ideal | 100 %") and "×1.00" in r for r in rows)
