@@ -306,6 +306,14 @@ def resolution_table(flown: Sequence[Flown]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def resolution_section(flown: Sequence[Flown]) -> str:
+    return (f"\n## At the vehicle's camera resolution\n\nEvery table above flies the "
+            f"sim's {SIM_CAMERA} camera (it renders twice as fast);\nthe vehicle's camera is "
+            f"{VEHICLE_CAMERA} (`deploy/config/vehicle.toml`, the paper's). The planners\n"
+            f"that read the camera, the same seeds, ideal world (`--camera {VEHICLE_CAMERA}`):"
+            f"\n\n" + resolution_table(flown))
+
+
 def write(flown: Sequence[Flown], path: Path, pictures: Path | None) -> None:
     worlds = []
     for f in flown:
@@ -354,11 +362,7 @@ world of true pose and instantaneous sensors, `vehicle` the realism profile
                    "camera, so the camera's factors have no row for it.\n\n" +
                    factor_table(flown))
     if any(AT_VEHICLE_CAMERA in f.table.sets for f in flown):
-        out.append(f"\n## At the vehicle's camera resolution\n\nEvery table above flies the "
-                   f"sim's {SIM_CAMERA} camera (it renders twice as fast); the vehicle's "
-                   f"camera is {VEHICLE_CAMERA} (`deploy/config/vehicle.toml`, the paper's). "
-                   f"The planners that read the camera, the same seeds, ideal world "
-                   f"(`--camera {VEHICLE_CAMERA}`):\n\n" + resolution_table(flown))
+        out.append(resolution_section(flown))
     out.append("\n## The commands\n\nEach table, as `python benchmarks/results.py --table "
                "NAME` runs it (the commit it was flown at in brackets):\n")
     for f in flown:
