@@ -31,7 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from foam_cli.evaluate import parse_seeds  # noqa: E402
-from foam_common.config import SimConfig  # noqa: E402
+from foam_common.config import SimConfig, load_config  # noqa: E402
 from sim.metrics import aggregate  # noqa: E402
 
 GOLDEN = REPO / "tests/golden/trajectories.json"
@@ -43,7 +43,8 @@ CAMERA_FACTORS = {f for f in FACTORS if f.startswith("camera")}
 FACTOR_SPEEDS = (4.5, 10.0)
 FACTOR_SEEDS = "0-4"
 SIM_CAMERA = SimConfig().camera_resolution  # what every other table flies
-VEHICLE_CAMERA = "640x480"  # deploy/config/vehicle.toml's camera, the paper's resolution
+# the vehicle's camera, the paper's resolution
+VEHICLE_CAMERA = load_config(str(REPO / "deploy/config/vehicle.toml"), env={}).camera.resolution
 AT_VEHICLE_CAMERA = f"sim.camera_resolution={VEHICLE_CAMERA}"
 
 
