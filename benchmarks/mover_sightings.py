@@ -11,7 +11,7 @@ closest approach (or the collision) it first stood
   half-angles of the forward camera, ``CAMERA_RANGE_M`` at most), and
 - across the lidar's scan plane (the tilted plane of the beams, at the mover's bearing and
   distance, passing within the mover's own height: a 2-D lidar pitched forward with the
-  vehicle passes under a flat drone a few metres ahead), ``lidar.range_max_m`` at most,
+  vehicle passes under a flat drone a few metres ahead), within the lidar's range,
 
 and when the planner first followed it as a mover (a confirmed track within
 ``TRACKED_M`` of it): each over the ``APPROACH_S`` before the closest approach, with the
@@ -30,7 +30,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from foam_common.config import load_config, planner_preset
+from foam_cli.evaluate import parse_seeds
+from foam_common.config import ConfigError, load_config, planner_preset
 from sim.episode import Episode
 from sim.inproc import Pipeline
 from sim.scene import DRONE_HEIGHT_M
@@ -79,9 +80,8 @@ def fly(seed: int, planner: str, realism: str, kind: str) -> list[dict]:
                 # place: its height there against the mover's own extent
                 plane = q.pos + q.R @ np.array([0.0, 0.0, ep.lidar.height_m])
                 normal = q.R[:, 2]
-                horizontal = np.array([rel[0], rel[1], 0.0])
-                z_plane = plane[2] - float(normal[:2] @ (q.pos[:2] + horizontal[:2] -
-                                                         plane[:2])) / normal[2]
+                z_plane = plane[2] - float(normal[:2] @ (np.array([mx, my]) - plane[:2])) / \
+                    normal[2]
                 half = DRONE_HEIGHT_M / 2 if m.kind == "drone" else m.height_m / 2
                 in_plane = abs(z_plane - mz) <= half and dist <= ep.lidar.range_m
                 tracked = any(float(np.hypot(*(c - np.array([mx, my])))) <= TRACKED_M
@@ -126,14 +126,9 @@ def seen_from(s: list[tuple], closest: int, col: int) -> dict | None:
             "share_last_s": round(sum(bool(s[j][col]) for j in last) / len(last), 2)}
 
 
-def seeds_of(text: str) -> list[int]:
-    lo, _, hi = text.partition("-")
-    return list(range(int(lo), int(hi or lo) + 1))
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seeds", default="0-19")
+    ap.add_argument("--seeds", default="0-19", help="a count (20) or a range (0-19)")
     ap.add_argument("--planner", default="foam")
     ap.add_argument("--realism", default="vehicle", choices=("ideal", "vehicle"))
     ap.add_argument("--kind", default="drone", choices=("drone", "walker"))
@@ -141,9 +136,9 @@ def main() -> None:
     ap.add_argument("--json", default="")
     a = ap.parse_args()
     try:
-        seeds = seeds_of(a.seeds)
-    except ValueError:
-        sys.exit(f"--seeds {a.seeds!r}: expected N or N-M")
+        seeds = parse_seeds(a.seeds)
+    except ConfigError as exc:
+        sys.exit(f"mover_sightings.py: {exc}")
     with ProcessPoolExecutor(a.workers) as pool:
         rows = [r for rs in pool.map(fly, seeds, [a.planner] * len(seeds),
                                      [a.realism] * len(seeds), [a.kind] * len(seeds))
