@@ -12,10 +12,7 @@ saw free space at least ``LIDAR_BLIND_PAST_M`` past them (glass, a limb off its 
 Where the lidar sees the obstacle too, its return places it to the centimetre and the
 camera's point, ranged from parallax with metres of error, only narrowed the way (in
 forest-dense, tuning seeds 1000-1009 at 4.5 m/s: speed ratio 0.48 -> 0.60, success 9 -> 10
-of 10, the forest, limbs and glass unchanged). A point in front of a return on its
-bearing, at less than 1 / ``LIDAR_BLIND_RETURN_RATIO`` of the return's range, is more
-likely that trunk, ranged from too little parallax, than a limb before it
-(docs/algorithm.md). Without a lidar, all of them count.
+of 10, the forest, limbs and glass unchanged). Without a lidar, all of them count.
 
 The metric camera ranges a thin limb or a pane only now and then, and a vehicle that
 stopped before one sees no parallax: its obstacles outlive their profile by
@@ -42,7 +39,7 @@ from foam_common.messages import SectorOccupancy, VehicleState
 from foam_common.runtime import FUTURE_TOLERANCE_S
 from foam_common.sectors import polar_bearings_rad, wrap_angle
 from services.planner.movers import Movers
-from services.planner.profiles import Profile, return_over_range, seen_past_m
+from services.planner.profiles import Profile, seen_past_m
 
 GRID_RES_M = 0.2  # distance field cell
 GRID_HALF_M = 24.0  # the field covers +-24 m around the newest profile's origin
@@ -52,7 +49,6 @@ LIDAR_BLIND_PAST_M = 2.5  # the lidar saw free this far past a camera obstacle: 
 # (a camera point short of a trunk's bark by less passes as the trunk; 1 -> 2.5 m made
 # forest-dense 12 % faster at the same success)
 LIDAR_BLIND_RANGE_M = 8.0  # camera obstacles this near are tested (far ones are less exact)
-LIDAR_BLIND_RETURN_RATIO = 2.0  # ... and not in front of a return nearer than this x its range
 LIDAR_BLIND_SPREAD_BINS = 2  # the lidar's view beside the bearing counts too (a trunk's edge)
 CARVE_PAST_M = 0.5  # a newer scan saw free this far past a remembered point: it is gone
 CARVE_SPREAD_BINS = 1  # ... in its bin and either side of it
@@ -270,8 +266,7 @@ class ObstacleMemory:
         # what it saw free: each bin up to its nearest return (behind it is unknown; the
         # return itself is kept at the margin through the field) or to the ground
         profile = Profile(occupancy.stamp_ns, pts, np.array([x, y]), yaw,
-                          np.minimum(seen, r), occupancy.source, blind,
-                          r if occupancy.source == "lidar" else None)
+                          np.minimum(seen, r), occupancy.source, blind)
         i = len(self.profiles)
         while i and self.profiles[i - 1].stamp_ns > occupancy.stamp_ns:
             i -= 1
@@ -279,18 +274,14 @@ class ObstacleMemory:
 
     def _lidar_blind(self, pts: np.ndarray) -> np.ndarray:
         """Per camera obstacle (world points): the newest lidar scan saw free space at
-        least ``LIDAR_BLIND_PAST_M`` past it, within ``LIDAR_BLIND_RANGE_M``, and its
-        nearest return there (if any) lies at least ``LIDAR_BLIND_RETURN_RATIO`` times as
-        far. All False without a lidar scan: there is nothing to ask."""
+        least ``LIDAR_BLIND_PAST_M`` past it, within ``LIDAR_BLIND_RANGE_M``. All False
+        without a lidar scan: there is nothing to ask."""
         lidars = self.lidar_profiles
         if not lidars or not len(pts):
             return np.zeros(len(pts), bool)
-        scan = lidars[-1]
-        past_m = seen_past_m(scan, pts, LIDAR_BLIND_SPREAD_BINS)
-        near = np.hypot(*(pts - scan.origin_xy).T) <= LIDAR_BLIND_RANGE_M
-        ahead_of_return = return_over_range(scan, pts, LIDAR_BLIND_SPREAD_BINS) < \
-            LIDAR_BLIND_RETURN_RATIO
-        return near & (past_m >= LIDAR_BLIND_PAST_M) & ~ahead_of_return
+        past_m = seen_past_m(lidars[-1], pts, LIDAR_BLIND_SPREAD_BINS)
+        near = np.hypot(*(pts - lidars[-1].origin_xy).T) <= LIDAR_BLIND_RANGE_M
+        return near & (past_m >= LIDAR_BLIND_PAST_M)
 
     def _carve(self, scan: Profile) -> None:
         """Forget the older lidar returns a newer scan saw free space well past

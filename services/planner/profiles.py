@@ -21,7 +21,6 @@ class Profile:
     seen_m: np.ndarray  # per bin, how far it saw free: to the nearest return or the ground
     source: str  # "lidar" or "camera"
     lidar_blind: np.ndarray | None = None  # camera: per point, the lidar was blind to it
-    return_m: np.ndarray | None = None  # lidar: per bin, its nearest return (+inf: none)
 
     def keep(self, mask: np.ndarray) -> Profile:
         """The same profile with only the points where ``mask`` holds."""
@@ -33,24 +32,8 @@ class Profile:
 def seen_past_m(scan: Profile, pts: np.ndarray, spread_bins: int) -> np.ndarray:
     """Per world point, how far ``scan`` saw free space past it (negative: short of it),
     the least over its bin and ``spread_bins`` either side (a trunk's edge)."""
-    rng, near = _nearest_over_bins(scan, scan.seen_m, pts, spread_bins)
-    return near - rng
-
-
-def return_over_range(scan: Profile, pts: np.ndarray, spread_bins: int) -> np.ndarray:
-    """Per world point, the lidar ``scan``'s nearest return over its bin and
-    ``spread_bins`` either side, over the point's own range (+inf: no return there)."""
-    assert scan.return_m is not None, "a lidar profile"
-    rng, near = _nearest_over_bins(scan, scan.return_m, pts, spread_bins)
-    return near / np.maximum(rng, 1e-9)
-
-
-def _nearest_over_bins(scan: Profile, per_bin: np.ndarray, pts: np.ndarray,
-                       spread_bins: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per world point: its range from ``scan``'s origin, and the least of ``per_bin``
-    over its bin and ``spread_bins`` either side."""
     rel = pts - scan.origin_xy
     rng = np.hypot(rel[:, 0], rel[:, 1])
-    b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - scan.yaw_rad, len(per_bin))
+    b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - scan.yaw_rad, len(scan.seen_m))
     spread = np.arange(-spread_bins, spread_bins + 1)
-    return rng, per_bin[(b[:, None] + spread[None]) % len(per_bin)].min(axis=1)
+    return scan.seen_m[(b[:, None] + spread[None]) % len(scan.seen_m)].min(axis=1) - rng

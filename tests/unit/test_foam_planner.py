@@ -11,7 +11,6 @@ import pytest
 from foam_common.config import load_config
 from foam_common.messages import Goal, SectorOccupancy, VehicleState
 from services.planner.core import PlannerCore
-from services.planner.memory import LIDAR_BLIND_PAST_M, LIDAR_BLIND_RETURN_RATIO
 from services.planner.window import (
     COMMIT_S,
     arrival_speed_m_s,
@@ -517,19 +516,6 @@ def test_beside_the_lidar_the_camera_counts_only_what_the_lidar_is_blind_to():
     assert obstacle_at(fused, 4.8, 0.0) and not obstacle_at(fused, 4.0, 0.0)
     assert obstacle_at(fused, 2.9, 1.5)
     assert obstacle_at(alone, 4.0, 0.0) and obstacle_at(alone, 2.9, 1.5)
-
-
-@pytest.mark.parametrize("camera_m, counts", [(3.0, False), (2.5, True)])
-def test_a_camera_point_well_short_of_a_return_on_its_bearing_is_that_trunk(camera_m, counts):
-    # GIVEN a trunk the lidar ranges 5.8 m ahead, and the camera's point on its bearing
-    fused = fused_planner()
-    fused.step(T0, state(), camera_profile([(camera_m, 0.0, 0.1)]), lidar([(5.8, 0.0, 0.1)]))
-    kept = float(fused.window.memory.field.at(np.array([[camera_m - 0.1, 0.0]]))[0]) < 0.2
-    # THEN both lie more than LIDAR_BLIND_PAST_M in front of the return, but only the one
-    # nearer than half its range counts: the other is more likely the trunk itself, ranged
-    # from too little parallax (near the focus of expansion), than a limb before it
-    assert 5.8 - camera_m >= LIDAR_BLIND_PAST_M
-    assert kept == counts and (5.8 / camera_m >= LIDAR_BLIND_RETURN_RATIO) == counts
 
 
 # ------------------------------------------------------------------ a world that fights back
