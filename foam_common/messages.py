@@ -155,10 +155,11 @@ class SectorOccupancy(_Message):
     feature_count: tuple[int, ...] = spec(lo=0, same_len="occupancy")
     nearest_range_m: tuple[float, ...] = spec(lo=0.0, inf=True, same_len="occupancy")
     free_distance_m: tuple[float, ...] = spec(lo=0.0, inf=True, same_len="occupancy")
-    # The lidar's whole scan for planners that look beyond the sectors: per bearing bin all
-    # round (bin k centred on -pi + (k + 0.5) * 2 pi / K, FLU), the nearest obstacle return
-    # (+inf: none, to the sensor's full range) and how far the lidar could see there (+inf,
-    # or the range at which a tilted beam met the ground). None from the camera.
+    # The sensor's whole view for planners that look beyond the sectors: per bearing bin all
+    # round (bin k centred on -pi + (k + 0.5) * 2 pi / K, FLU), the nearest obstacle (+inf:
+    # none, to the sensor's full range) and how far the sensor could see there (+inf, or
+    # the range at which a tilted beam met the ground; the camera's depth: 0 outside its
+    # view). None from eq. 1 alone.
     polar_range_m: np.ndarray | None = spec(default=None, optional=True, dtype="float32",
                                             max_len=MAX_BEAMS, nonfinite_ok=True)
     polar_seen_m: np.ndarray | None = spec(default=None, optional=True, dtype="float32",
