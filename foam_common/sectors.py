@@ -46,7 +46,9 @@ def sector_of_bearing(bearing_rad: np.ndarray, m: int, hfov_rad: float) -> np.nd
     b = np.asarray(bearing_rad, dtype=np.float64)
     idx = np.floor((hfov_rad / 2 - b) / (hfov_rad / m)).astype(np.int64)
     inside = np.abs(b) <= hfov_rad / 2
-    idx = np.clip(idx, 0, m - 1)  # the right edge bearing -hfov/2 belongs to the last sector
+    # the right edge bearing -hfov/2 belongs to the last sector (np.maximum/np.minimum:
+    # np.clip's own checks cost more than the clipping, on a planner's few hundred bearings)
+    idx = np.minimum(np.maximum(idx, 0), m - 1)
     return np.where(inside, idx, -1)
 
 
@@ -82,7 +84,7 @@ def polar_bin(bearing_rad: np.ndarray, bins: int) -> np.ndarray:
     """The bin of each bearing in a polar profile of ``bins`` all round (bin 0 starts at
     -pi): the lidar's ``polar_range_m`` and whoever reads it."""
     k = np.floor((wrap_angle(np.asarray(bearing_rad)) + math.pi) / (2 * math.pi) * bins)
-    return np.clip(k.astype(np.int64), 0, bins - 1)
+    return np.minimum(np.maximum(k.astype(np.int64), 0), bins - 1)
 
 
 def polar_bearings_rad(bins: int) -> np.ndarray:

@@ -39,7 +39,7 @@ from foam_common.messages import SectorOccupancy, VehicleState
 from foam_common.runtime import FUTURE_TOLERANCE_S
 from foam_common.sectors import polar_bearings_rad, wrap_angle
 from services.planner.movers import Movers
-from services.planner.profiles import Profile, seen_past_m
+from services.planner.profiles import Profile, seen_past_m, split_at
 
 GRID_RES_M = 0.2  # distance field cell
 GRID_HALF_M = 24.0  # the field covers +-24 m around the newest profile's origin
@@ -79,9 +79,22 @@ class DistanceField:
     def at(self, xy: np.ndarray) -> np.ndarray:
         """Distance at world points (..., 2); beyond the grid, the distance at its edge
         (a stop is never that long: the grid reaches 24 m)."""
-        ij = ((xy - self.origin) * (1.0 / GRID_RES_M)).astype(np.int64)
-        np.clip(ij, 0, self.n - 1, out=ij)
-        return self.dist[ij[..., 1], ij[..., 0]]
+        return self.at_xy(xy[..., 0], xy[..., 1])
+
+    def at_xy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """:meth:`at` of points given as their x and y (numpy loops over x, y pairs
+        several times slower; np.maximum/np.minimum: np.clip's own checks cost more than
+        the clipping here)."""
+        n = self.n
+        i = ((x - self.origin[0]) * (1.0 / GRID_RES_M)).astype(np.int64)
+        j = ((y - self.origin[1]) * (1.0 / GRID_RES_M)).astype(np.int64)
+        np.maximum(i, 0, out=i)
+        np.minimum(i, n - 1, out=i)
+        np.maximum(j, 0, out=j)
+        np.minimum(j, n - 1, out=j)
+        j *= n
+        j += i
+        return self.dist.ravel()[j]
 
 
 class PoseHistory:
@@ -296,6 +309,6 @@ class ObstacleMemory:
         gone_all = seen_past_m(scan, np.concatenate([p.points_xy for _, p in older]),
                                CARVE_SPREAD_BINS) >= CARVE_PAST_M
         cuts = np.cumsum([len(p.points_xy) for _, p in older])[:-1]
-        for (i, p), gone in zip(older, np.split(gone_all, cuts), strict=True):
+        for (i, p), gone in zip(older, split_at(gone_all, cuts), strict=True):
             if gone.any():
                 self.profiles[i] = p.keep(~gone)

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.planner.profiles import Profile, seen_past_m
+from services.planner.profiles import Profile, seen_past_m, split_at
 
 COMPARE_AFTER_S = 0.2  # a segment is compared with a scan at least this much older ...
 COMPARE_WITHIN_M = 3.0  # ... taken this near (a heading's bias places what two scans far
@@ -107,7 +107,7 @@ def segments(points_xy: np.ndarray) -> list[np.ndarray]:
         return []
     gap = np.hypot(*np.diff(points_xy, axis=0).T) > CLUSTER_M
     cuts = np.flatnonzero(gap) + 1
-    parts = np.split(points_xy, cuts)
+    parts = split_at(points_xy, cuts)
     if len(parts) > 1 and np.hypot(*(points_xy[0] - points_xy[-1])) <= CLUSTER_M:
         parts = [np.concatenate([parts[-1], parts[0]]), *parts[1:-1]]  # all round
     return parts
@@ -174,7 +174,7 @@ class Movers:
             past = np.max([seen_past_m(b, pts, 1) for b in base], axis=0)
             cuts = np.cumsum([len(x) for x in insides])[:-1]
             moved = [median(p) >= APPEARED_M + APPEARED_PER_M * rng
-                     for p, (_, _, rng) in zip(np.split(past, cuts), found, strict=True)]
+                     for p, (_, _, rng) in zip(split_at(past, cuts), found, strict=True)]
         taken: set[int] = set()
         for (centre, radius, _), seen_moved in zip(found, moved, strict=True):
             best = self._match(centre, scan.stamp_ns, taken, seen_moved)
@@ -220,7 +220,9 @@ class Movers:
         out = np.full(traj.shape[0], np.inf)
         for t in self.moving:
             ahead_s = (times_ns - t.stamp_ns) / 1e9  # (C, K)
-            at = t.position_xy + t.velocity_xy * ahead_s[..., None]  # (C, K, 2)
-            d = np.hypot(*(traj - at).transpose(2, 0, 1)).min(axis=1) - t.radius_m
+            # per component: numpy loops over x, y pairs several times slower
+            at_x = t.position_xy[0] + t.velocity_xy[0] * ahead_s
+            at_y = t.position_xy[1] + t.velocity_xy[1] * ahead_s
+            d = np.hypot(traj[..., 0] - at_x, traj[..., 1] - at_y).min(axis=1) - t.radius_m
             out = np.minimum(out, d)
         return out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,3 +38,10 @@ def seen_past_m(scan: Profile, pts: np.ndarray, spread_bins: int) -> np.ndarray:
     b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - scan.yaw_rad, len(scan.seen_m))
     spread = np.arange(-spread_bins, spread_bins + 1)
     return scan.seen_m[(b[:, None] + spread[None]) % len(scan.seen_m)].min(axis=1) - rng
+
+
+def split_at(a: np.ndarray, cuts: np.ndarray) -> list[np.ndarray]:
+    """``np.split(a, cuts)``: the same views, without its cost per piece (a scan's
+    hundred segments)."""
+    bounds = [0, *np.asarray(cuts).tolist(), len(a)]
+    return [a[lo:hi] for lo, hi in itertools.pairwise(bounds)]

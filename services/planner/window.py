@@ -63,6 +63,9 @@ PROBE_CLEAR_M = 1.0  # ... while no known obstacle lies this far along the cours
 MOVER_MARGIN_M = 0.4  # kept beyond the radius from where a mover will be
 TRAFFIC_MARGIN_M = 0.5  # and beyond that from where another vehicle of the fleet will be
 DWELL_S, DWELL_SAMPLES = 1.5, 6  # ... and for this long standing at the stop
+T_COMMIT_S = np.arange(1, math.ceil(COMMIT_S / SAMPLE_DT_S) + 1) * SAMPLE_DT_S  # its samples
+BRAKE_FRACTION = np.arange(1, BRAKE_SAMPLES + 1) / BRAKE_SAMPLES  # of the stop, per sample
+LOOK_S_M = np.arange(1, int(LOOK_MAX_M / LOOK_STEP_M) + 1) * LOOK_STEP_M  # look-ahead steps
 
 
 @dataclass(frozen=True)
@@ -87,20 +90,32 @@ def lag_rollout(v0: np.ndarray, v_cmd: np.ndarray, t: np.ndarray, tau_s: float,
     straight line from ``v0`` to ``v_cmd``: the error's magnitude falls linearly at
     ``a_max`` while above ``a_max tau``, then decays exponentially.
     """
-    d = v0 - v_cmd
-    e0 = np.hypot(d[:, 0], d[:, 1])[:, None]  # (C, 1)
-    unit = np.divide(d, e0, out=np.zeros_like(d), where=e0 > 1e-9)[:, None, :]
+    dx, dy, vx, vy = lag_rollout_xy(v0, v_cmd, t, tau_s, a_max_m_s2)
+    return np.stack([dx, dy], axis=-1), np.stack([vx, vy], axis=-1)
+
+
+def lag_rollout_xy(v0: np.ndarray, v_cmd: np.ndarray, t: np.ndarray, tau_s: float,
+                   a_max_m_s2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`lag_rollout` as its x and y components, each (C, K): the decision's own form.
+    Worked out as (K, C) and returned transposed: numpy runs its loops along the last
+    axis, and a last axis of x, y pairs or of a few times is several times slower than
+    one of the candidates."""
+    cx, cy = v_cmd[None, :, 0], v_cmd[None, :, 1]  # (1, C)
+    dx, dy = v0[None, :, 0] - cx, v0[None, :, 1] - cy
+    e0 = np.hypot(dx, dy)
+    moving = e0 > 1e-9
+    e0_or_1 = np.where(moving, e0, 1.0)
+    ux, uy = np.where(moving, dx / e0_or_1, 0.0), np.where(moving, dy / e0_or_1, 0.0)
     e1 = np.minimum(e0, a_max_m_s2 * tau_s)
     t1 = (e0 - e1) / a_max_m_s2
-    tt = t[None, :]
+    tt = t[:, None]  # (K, 1)
     sat = tt < t1
     decay = np.exp(-np.maximum(tt - t1, 0.0) / tau_s)
     e = np.where(sat, e0 - a_max_m_s2 * tt, e1 * decay)
     integral = np.where(sat, e0 * tt - 0.5 * a_max_m_s2 * tt * tt,
                         e0 * t1 - 0.5 * a_max_m_s2 * t1 * t1 + e1 * tau_s * (1.0 - decay))
-    vel = v_cmd[:, None, :] + unit * e[..., None]
-    disp = v_cmd[:, None, :] * tt[..., None] + unit * integral[..., None]
-    return disp, vel
+    return ((cx * tt + ux * integral).T, (cy * tt + uy * integral).T, (cx + ux * e).T,
+            (cy + uy * e).T)
 
 
 def stop_distance_m(speed_m_s: np.ndarray, tau_s: float, a_max_m_s2: float) -> np.ndarray:
@@ -202,8 +217,7 @@ class DynamicWindow:
         else:
             speeds = [cap_m_s, min(cap_m_s, CREEP_M_S)]
         speeds = np.array([s for s in speeds if s > 0.05] or [0.0])
-        cc, ss = np.meshgrid(courses, speeds, indexing="ij")  # (H, S)
-        cc, ss = cc.ravel(), ss.ravel()
+        cc, ss = np.repeat(courses, len(speeds)), np.tile(speeds, len(courses))  # (H S,)
         v_cmd = np.stack([ss * np.cos(cc), ss * np.sin(cc)], axis=1)
 
         if field is None:  # no profile yet: nothing is known to be free
@@ -271,21 +285,23 @@ class DynamicWindow:
         # the delay (shared by every candidate): the commands already on their way fly
         p1, v1 = pos + 0.0, v0
         for start_s, end_s, v_sent in self._in_flight(now_ns, v0, delay):
-            d_seg, v_seg = lag_rollout(v1[None], v_sent[None], np.array([end_s - start_s]),
-                                       tau, a)
-            p1, v1 = p1 + d_seg[0, 0], v_seg[0, 0]
-        c = len(v_cmd)
-        t_commit = np.arange(1, math.ceil(COMMIT_S / SAMPLE_DT_S) + 1) * SAMPLE_DT_S
-        d_c, v_c = lag_rollout(np.repeat(v1[None], c, 0), v_cmd, t_commit, tau, a)
-        p2, v2 = p1 + d_c[:, -1], v_c[:, -1]
+            dx, dy, vx, vy = lag_rollout_xy(v1[None], v_sent[None], np.array([end_s - start_s]),
+                                            tau, a)
+            p1, v1 = p1 + np.array([dx[0, 0], dy[0, 0]]), np.array([vx[0, 0], vy[0, 0]])
+        c, k = len(v_cmd), len(T_COMMIT_S)
+        dx, dy, vx, vy = lag_rollout_xy(v1[None], v_cmd, T_COMMIT_S, tau, a)
+        v2x, v2y = vx[:, -1], vy[:, -1]
         # the stop: towards zero the velocity keeps its direction, so the path is the
         # straight segment of the stopping distance, sampled evenly
-        speed2 = np.hypot(v2[:, 0], v2[:, 1])
-        unit = np.divide(v2, speed2[:, None], out=np.zeros_like(v2), where=speed2[:, None] > 0)
-        frac = np.arange(1, BRAKE_SAMPLES + 1) / BRAKE_SAMPLES
-        brake = stop_distance_m(speed2, tau, a)[:, None, None] * frac[None, :, None] * \
-            unit[:, None, :]
-        traj = np.concatenate([p1 + d_c, p2[:, None] + brake], axis=1)  # (C, K, 2)
+        speed2 = np.hypot(v2x, v2y)
+        moving = speed2 > 0
+        speed2_or_1 = np.where(moving, speed2, 1.0)
+        ux, uy = np.where(moving, v2x / speed2_or_1, 0.0), np.where(moving, v2y / speed2_or_1, 0.0)
+        brake = stop_distance_m(speed2, tau, a)[:, None] * BRAKE_FRACTION[None, :]  # (C, B)
+        traj = np.empty((c, k + BRAKE_SAMPLES, 2))  # (C, K, 2)
+        traj[:, :k, 0], traj[:, :k, 1] = p1[0] + dx, p1[1] + dy
+        traj[:, k:, 0] = (p1[0] + dx[:, -1])[:, None] + brake * ux[:, None]
+        traj[:, k:, 1] = (p1[1] + dy[:, -1])[:, None] + brake * uy[:, None]
         # the delay's own path, once
         start = np.concatenate([pos[None], p1[None]])
         d_now = float(field.at(start).min())
@@ -301,7 +317,7 @@ class DynamicWindow:
             ok = self._way_out(pos, traj, v_cmd)
         ok[ok] = self._seen(traj[ok])
         if self.memory.movers.moving and ok.any():
-            ok = self._clear_of_movers(now_ns, delay, t_commit, traj, speed2, ok)
+            ok = self._clear_of_movers(now_ns, delay, T_COMMIT_S, traj, speed2, ok)
         return clear, ok
 
     def _note_sent(self, now_ns: int, v_cmd: np.ndarray) -> None:
@@ -353,9 +369,8 @@ class DynamicWindow:
         a = self.a_max
         n_commit = len(t_commit)
         stop_s = np.minimum(speed2 / max(a * 0.5, 1e-6), 3.0)  # (C,)
-        frac = np.arange(1, BRAKE_SAMPLES + 1) / BRAKE_SAMPLES
         idx = np.flatnonzero(ok)
-        t_brake = delay_s + COMMIT_S + stop_s[idx, None] * frac[None, :]  # (c, B)
+        t_brake = delay_s + COMMIT_S + stop_s[idx, None] * BRAKE_FRACTION[None, :]  # (c, B)
         t_dwell = t_brake[:, -1:] + np.arange(1, DWELL_SAMPLES + 1) * (DWELL_S / DWELL_SAMPLES)
         times = np.concatenate([np.broadcast_to(delay_s + t_commit, (len(idx), n_commit)),
                                 t_brake, t_dwell], axis=1)  # (c, K + D)
@@ -413,10 +428,10 @@ class DynamicWindow:
     def _free_along(self, field: DistanceField, pos: np.ndarray, courses: np.ndarray
                     ) -> np.ndarray:
         """How far a disc of the vehicle's radius + margin travels along each course."""
-        s = np.arange(1, int(LOOK_MAX_M / LOOK_STEP_M) + 1) * LOOK_STEP_M
-        d = np.stack([np.cos(courses), np.sin(courses)], axis=1)
-        pts = pos + d[:, None, :] * s[None, :, None]
-        blocked = field.at(pts) < self.radius + self.cfg.safety_margin_m
+        s = LOOK_S_M
+        x = pos[0] + np.cos(courses)[:, None] * s[None, :]
+        y = pos[1] + np.sin(courses)[:, None] * s[None, :]
+        blocked = field.at_xy(x, y) < self.radius + self.cfg.safety_margin_m
         first = np.where(blocked.any(axis=1), blocked.argmax(axis=1), -1)
         return np.where(first >= 0, s[np.maximum(first, 0)], np.inf)
 
@@ -436,10 +451,11 @@ def _visible(traj: np.ndarray, profiles: Sequence[Profile]) -> np.ndarray:
     visible = np.zeros(traj.shape[0] * traj.shape[1], bool)
     todo = np.arange(visible.size)  # the points no profile has seen free yet
     x, y = traj[..., 0].ravel(), traj[..., 1].ravel()
-    for p in reversed(profiles):
+    for n, p in enumerate(reversed(profiles)):
         if not len(todo):
             break
-        rx, ry = x[todo] - p.origin_xy[0], y[todo] - p.origin_xy[1]
+        tx, ty = (x, y) if n == 0 else (x[todo], y[todo])
+        rx, ry = tx - p.origin_xy[0], ty - p.origin_xy[1]
         b = polar_bin(np.arctan2(ry, rx) - p.yaw_rad, p.seen_m.size)
         seen = np.hypot(rx, ry) <= p.seen_m[b]
         visible[todo[seen]] = True
