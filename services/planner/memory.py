@@ -21,6 +21,12 @@ camera's view, and one out of view is held up to ``camera_obstacle_hold_s`` when
 lidar was blind to it (a trunk the lidar sees it keeps seeing all round); while no lidar
 measures, nothing is held (the camera's mis-ranged points would be kept too).
 
+A lidar that stops measuring (its scans stale, or all beams without a measurement) leaves
+its last scan's returns to the same memory once the scan is forgotten: the trunks it saw
+stay obstacles for ``camera_obstacle_memory_s`` from that scan, while the camera, flying
+alone, ranges them anew. Without them, the trunks round the vehicle were gone a second
+after the fault, and the camera alone flew into one it had not ranged yet.
+
 All numpy/OpenCV, time passed in.
 """
 
@@ -158,9 +164,9 @@ class PoseHistory:
 
 
 class CameraObstacles:
-    """The camera's obstacles once their profile is forgotten, oldest first: where each
-    is, when it was ranged, how long it has been in the camera's view since, and whether
-    the hold may keep it out of view."""
+    """The camera's obstacles once their profile is forgotten (and a lost lidar's last
+    returns), oldest first: where each is, when it was ranged, how long it has been in the
+    camera's view since, and whether the hold may keep it out of view."""
 
     def __init__(self) -> None:
         self.points_xy = np.zeros((0, 2))
@@ -170,13 +176,15 @@ class CameraObstacles:
         self._aged_to_ns: int | None = None  # the newest stamp their ages count to
 
     def add(self, profile: Profile) -> None:
-        """The points of a camera profile that is being forgotten."""
+        """The points of a camera profile that is being forgotten, or of the last scan of
+        a lidar that stopped measuring (none held out of view)."""
         n = len(profile.points_xy)
+        holdable = np.zeros(n, bool) if profile.lidar_blind is None else profile.lidar_blind
         self.points_xy = np.concatenate([self.points_xy, profile.points_xy])
         self.ranged_ns = np.concatenate([self.ranged_ns,
                                          np.full(n, profile.stamp_ns, np.int64)])
         self.in_view_s = np.concatenate([self.in_view_s, np.zeros(n)])
-        self.holdable = np.concatenate([self.holdable, profile.lidar_blind])
+        self.holdable = np.concatenate([self.holdable, holdable])
 
     def keep(self, mask: np.ndarray) -> None:
         self.points_xy, self.ranged_ns = self.points_xy[mask], self.ranged_ns[mask]
@@ -254,7 +262,9 @@ class ObstacleMemory:
         newest = max(p.stamp_ns for p in self.profiles)
         while newest - self.profiles[0].stamp_ns > SCAN_MEMORY_S * 1e9:
             old = self.profiles.popleft()
-            if old.source == "camera" and len(old.points_xy):
+            if len(old.points_xy) and (old.source == "camera" or not self.lidar_profiles):
+                # a lidar scan with none newer is a lost lidar's last: its trunks stay,
+                # as the camera's obstacles do, until the camera has ranged them again
                 self.camera.add(old)
         cfg = self.cfg
         self.camera.age(newest, self.poses.newest, self.hfov, cfg.camera_obstacle_memory_s,

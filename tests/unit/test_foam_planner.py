@@ -433,6 +433,30 @@ def test_the_cameras_obstacles_outlive_the_lidars_scans_by_their_own_memory():
     assert hover_until(4.5, 3.0) > 1.0
 
 
+def test_a_lost_lidars_last_trunks_stay_obstacles_while_the_camera_flies_alone():
+    # GIVEN a hovering vehicle whose lidar sees a trunk ahead and one beside (out of the
+    # camera's view) for a second, then stops measuring, the camera ranging nothing
+    p = fused_planner("planner.camera_obstacle_memory_s=4")
+    trunks = [(3.0, 0.0, 0.2), (0.5, 2.0, 0.2)]
+    for k in range(11):
+        stamp = T0 + k * 100_000_000
+        p.step(stamp, state(stamp), camera_profile([], stamp=stamp), lidar(trunks, stamp=stamp))
+
+    def camera_alone_until(t_s: float, start_s: float) -> list[float]:
+        """Step the camera alone at 10 Hz until ``t_s``; each trunk's distance then."""
+        for k in range(round(start_s * 10) + 1, round(t_s * 10) + 1):
+            stamp = T0 + k * 100_000_000
+            out = p.step(stamp, state(stamp), camera_profile([], stamp=stamp), None)
+            assert out.decision.sensors == "camera-only"
+        field = p.window.memory.field
+        return [float(field.at(np.array([[x - r - 0.1, y]]))[0]) for x, y, r in trunks]
+
+    # THEN both are obstacles well after the lidar's own scans are forgotten (1 s) ...
+    assert max(camera_alone_until(3.5, 1.0)) < 0.2
+    # ... and gone once the camera's memory has passed since the last scan
+    assert min(camera_alone_until(5.5, 3.5)) > 1.0
+
+
 @pytest.mark.parametrize("hold_s", [0.0, 6.0, 20.0])
 def test_with_a_hold_the_cameras_memory_counts_only_while_it_looks_at_the_obstacle(hold_s):
     # GIVEN a branch the camera ranged once 1.5 m ahead, then a hovering vehicle that turns
