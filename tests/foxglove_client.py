@@ -25,7 +25,9 @@ OP_MESSAGE_DATA = 0x01
 
 class FoxgloveClient:
     def __init__(self, url: str, timeout_s: float = 10.0) -> None:
-        self.ws = connect(url, subprotocols=SUBPROTOCOLS, open_timeout=timeout_s)
+        self._stack = contextlib.ExitStack()  # websockets wants its connection entered
+        self.ws = self._stack.enter_context(
+            connect(url, subprotocols=SUBPROTOCOLS, open_timeout=timeout_s))
         self.server_info: dict[str, Any] = {}
         self.channels: dict[str, dict[str, Any]] = {}  # topic -> advertised channel
         self._subs: dict[int, dict[str, Any]] = {}
@@ -33,7 +35,7 @@ class FoxgloveClient:
         self._classes: dict[str, Any] = {}
 
     def close(self) -> None:
-        self.ws.close()
+        self._stack.close()
 
     def _handle_text(self, text: str) -> None:
         op = json.loads(text)
