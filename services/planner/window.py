@@ -103,9 +103,7 @@ def lag_rollout_xy(v0: np.ndarray, v_cmd: np.ndarray, t: np.ndarray, tau_s: floa
     cx, cy = v_cmd[None, :, 0], v_cmd[None, :, 1]  # (1, C)
     dx, dy = v0[None, :, 0] - cx, v0[None, :, 1] - cy
     e0 = np.hypot(dx, dy)
-    moving = e0 > 1e-9
-    e0_or_1 = np.where(moving, e0, 1.0)
-    ux, uy = np.where(moving, dx / e0_or_1, 0.0), np.where(moving, dy / e0_or_1, 0.0)
+    ux, uy = _unit_xy(dx, dy, e0, 1e-9)
     e1 = np.minimum(e0, a_max_m_s2 * tau_s)
     t1 = (e0 - e1) / a_max_m_s2
     tt = t[:, None]  # (K, 1)
@@ -116,6 +114,14 @@ def lag_rollout_xy(v0: np.ndarray, v_cmd: np.ndarray, t: np.ndarray, tau_s: floa
                         e0 * t1 - 0.5 * a_max_m_s2 * t1 * t1 + e1 * tau_s * (1.0 - decay))
     return ((cx * tt + ux * integral).T, (cy * tt + uy * integral).T, (cx + ux * e).T,
             (cy + uy * e).T)
+
+
+def _unit_xy(x: np.ndarray, y: np.ndarray, length: np.ndarray, above: float
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) / length where the length is above ``above``, else (0, 0)."""
+    longer = length > above
+    length_or_1 = np.where(longer, length, 1.0)
+    return np.where(longer, x / length_or_1, 0.0), np.where(longer, y / length_or_1, 0.0)
 
 
 def stop_distance_m(speed_m_s: np.ndarray, tau_s: float, a_max_m_s2: float) -> np.ndarray:
@@ -294,14 +300,12 @@ class DynamicWindow:
         # the stop: towards zero the velocity keeps its direction, so the path is the
         # straight segment of the stopping distance, sampled evenly
         speed2 = np.hypot(v2x, v2y)
-        moving = speed2 > 0
-        speed2_or_1 = np.where(moving, speed2, 1.0)
-        ux, uy = np.where(moving, v2x / speed2_or_1, 0.0), np.where(moving, v2y / speed2_or_1, 0.0)
+        ux, uy = _unit_xy(v2x, v2y, speed2, 0.0)
         brake = stop_distance_m(speed2, tau, a)[:, None] * BRAKE_FRACTION[None, :]  # (C, B)
-        traj = np.empty((c, k + BRAKE_SAMPLES, 2))  # (C, K, 2)
+        traj = np.empty((c, k + BRAKE_SAMPLES, 2))  # (C, K, 2): the commit, then the stop
         traj[:, :k, 0], traj[:, :k, 1] = p1[0] + dx, p1[1] + dy
-        traj[:, k:, 0] = (p1[0] + dx[:, -1])[:, None] + brake * ux[:, None]
-        traj[:, k:, 1] = (p1[1] + dy[:, -1])[:, None] + brake * uy[:, None]
+        traj[:, k:, 0] = traj[:, k - 1, 0, None] + brake * ux[:, None]
+        traj[:, k:, 1] = traj[:, k - 1, 1, None] + brake * uy[:, None]
         # the delay's own path, once
         start = np.concatenate([pos[None], p1[None]])
         d_now = float(field.at(start).min())
