@@ -113,6 +113,14 @@ def corridor_free_distance(dirs: np.ndarray, px: np.ndarray, py: np.ndarray,
     :func:`corridor_rays` before it touches one of the points (body frame, metres)."""
     m = (len(dirs) - 1) // 2
     hw = half_width_m
+    # Only a point within the half-width of the fan (the rays span less than 180 deg: the
+    # FOV's bound) can touch a corridor: one further left of the left edge's line, or
+    # right of the right edge's, than the half-width is that far from every ray. The
+    # others are left out before the (2M + 1) x N work; the figures are the same.
+    slack = hw + 1e-6  # a rounding's worth more: never leave out one that touches
+    near = (dirs[0, 0] * py - dirs[0, 1] * px < slack) & \
+        (dirs[-1, 0] * py - dirs[-1, 1] * px > -slack)
+    px, py = px[near], py[near]
     if px.size == 0:
         return np.full(m, np.inf)
     along = dirs[:, :1] * px + dirs[:, 1:] * py  # (2M + 1, N)

@@ -117,7 +117,8 @@ class LidarCore:
         roll, pitch = (roll_rad, pitch_rad) if motion is None else \
             (motion.roll_rad, motion.pitch_rad)
         cos_a, sin_a, _ = self._geometry(scan)
-        if not (np.any(roll) or np.any(pitch)):
+        level = not (roll or pitch) if motion is None else not (np.any(roll) or np.any(pitch))
+        if level:
             return cos_a, sin_a, 0.0
         sr, cr, sp, cp = np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)
         return cos_a * cp + sin_a * sr * sp, sin_a * cr, -cos_a * sp + sin_a * sr * cp
@@ -129,21 +130,21 @@ class LidarCore:
         (the attitude and height: the scan's, or each beam's own)."""
         r = scan.ranges_m
         with np.errstate(invalid="ignore"):
-            valid = np.isfinite(r) & (r >= max(self.cfg.range_min_m, 1e-6)) & \
-                (r <= scan.range_max_m)
-        ground = np.zeros_like(valid)
-        if self.filter_ground and height_m is not None:
-            cos_a, sin_a, _ = self._geometry(scan)
-            # height of each beam's direction in the gravity-aligned frame (per metre)
-            if np.ndim(pitch_rad):  # each beam's own attitude
-                z_per_m = -np.sin(pitch_rad) * cos_a + \
-                    np.cos(pitch_rad) * np.sin(roll_rad) * sin_a
-            else:
-                z_per_m = -math.sin(pitch_rad) * cos_a + \
-                    math.cos(pitch_rad) * math.sin(roll_rad) * sin_a
-            above_ground = height_m + self.cfg.mount_height_m + np.where(valid, r, 0) * z_per_m
-            ground = valid & (above_ground <= self.cfg.ground_margin_m)
-            valid &= ~ground
+            # (a range_max_m is finite: NaN and +-inf fail one of the two already)
+            valid = (r >= max(self.cfg.range_min_m, 1e-6)) & (r <= scan.range_max_m)
+        if not (self.filter_ground and height_m is not None):
+            return valid, np.zeros_like(valid)
+        cos_a, sin_a, _ = self._geometry(scan)
+        # height of each beam's direction in the gravity-aligned frame (per metre)
+        if np.ndim(pitch_rad):  # each beam's own attitude
+            z_per_m = -np.sin(pitch_rad) * cos_a + \
+                np.cos(pitch_rad) * np.sin(roll_rad) * sin_a
+        else:
+            z_per_m = -math.sin(pitch_rad) * cos_a + \
+                math.cos(pitch_rad) * math.sin(roll_rad) * sin_a
+        above_ground = height_m + self.cfg.mount_height_m + np.where(valid, r, 0) * z_per_m
+        ground = valid & (above_ground <= self.cfg.ground_margin_m)
+        valid &= ~ground
         return valid, ground
 
     def process(self, scan: LidarScan, *, roll_rad: float = 0.0, pitch_rad: float = 0.0,
@@ -174,11 +175,11 @@ class LidarCore:
         over = np.full(r.size, np.inf)
         if height is not None and np.any(np.abs(np.asarray(slope)) > SLOPE_UP):
             above = height + self.cfg.mount_height_m
-            tilt = np.broadcast_to(slope, r.shape)
-            up, down = tilt > SLOPE_UP, tilt < -SLOPE_UP
+            tilt = slope if np.shape(slope) == r.shape else np.broadcast_to(slope, r.shape)
             rise = np.maximum(self.cfg.obstacle_top_m - above, 0.0)
-            along = np.where(up, rise / np.where(up, tilt, 1.0),
-                             np.where(down, above / np.where(down, -tilt, 1.0), np.inf))
+            along = np.full(r.size, np.inf)  # how far along the beam it leaves the layer
+            np.divide(rise, tilt, out=along, where=tilt > SLOPE_UP)
+            np.divide(above, -tilt, out=along, where=tilt < -SLOPE_UP)
             over = along * horizontal
         if motion is None:
             valid, ground = self.valid_returns(scan, roll_rad, pitch_rad, height_m)
@@ -191,10 +192,9 @@ class LidarCore:
 
         # eq. 2 over the field of view
         use = valid & in_fov
-        weight = np.where(use, cfg.d_max_m - np.minimum(np.where(use, r, cfg.d_max_m),
-                                                        cfg.d_max_m), 0.0)
+        weight = cfg.d_max_m - np.minimum(np.where(use, r, cfg.d_max_m), cfg.d_max_m)
         per_sector = np.bincount(sector[in_fov], weights=weight[in_fov], minlength=m)[:m]
-        occ = np.clip(per_sector / (cfg.epsilon + weight.sum()), 0.0, 1.0)
+        occ = np.minimum(np.maximum(per_sector / (cfg.epsilon + weight.sum()), 0.0), 1.0)
 
         # nearest return per sector (horizontally, uncapped)
         nearest = np.full(m, np.inf)
@@ -204,7 +204,8 @@ class LidarCore:
 
         # only returns that a forward corridor can meet: ahead of the tail, within range
         near = valid & (flat < FREE_RANGE_M)
-        px, py = flat[near] * cos_a[near], flat[near] * sin_a[near]
+        flat_near = flat[near]
+        px, py = flat_near * cos_a[near], flat_near * sin_a[near]
         ahead = px > -cfg.corridor_half_width_m
         free = corridor_free_distance(self._dir, px[ahead], py[ahead],
                                       cfg.corridor_half_width_m)
@@ -213,7 +214,8 @@ class LidarCore:
             # saturated receiver; "nothing there" is +inf)
             invalid = ~(np.isinf(raw) | ((raw >= max(cfg.range_min_m, 1e-6)) &
                                          (raw < scan.range_max_m)))
-        blind_scan = bool(invalid.mean() > BLIND_SHARE) if invalid.size else True
+        blind_scan = bool(np.count_nonzero(invalid) > BLIND_SHARE * invalid.size) \
+            if invalid.size else True
         blind = (np.bincount(sector[in_fov & invalid], minlength=m)[:m] > BLIND_SHARE * beams) \
             | (beams == 0) | blind_scan
         free = np.where(blind, 0.0, free)
@@ -243,11 +245,9 @@ class LidarCore:
         return SectorOccupancy(
             stamp_ns=scan.stamp_ns if stamp_ns is None else stamp_ns, seq=self._seq,
             source="lidar", hfov_rad=self.hfov,
-            occupancy=tuple(float(x) for x in occ),
-            unknown=tuple(bool(b) for b in blind),
-            feature_count=(0,) * m,
-            nearest_range_m=tuple(float(x) for x in nearest),
-            free_distance_m=tuple(float(x) for x in free),
+            occupancy=tuple(occ.tolist()), unknown=tuple(blind.tolist()),
+            feature_count=(0,) * m, nearest_range_m=tuple(nearest.tolist()),
+            free_distance_m=tuple(free.tolist()),
             polar_range_m=polar, polar_seen_m=polar_seen)
 
 

@@ -13,6 +13,8 @@ from foam_common.sectors import (
     bearing_of_column,
     centre_bearings_rad,
     column_of_bearing,
+    corridor_free_distance,
+    corridor_rays,
     edge_bearings_rad,
     median_index,
     sector_of_bearing,
@@ -64,3 +66,32 @@ def test_a_bearing_falls_in_the_same_sector_for_camera_and_lidar(bearing_deg, ge
 def test_columns_left_to_right_are_sectors_left_to_right():
     assert sector_of_column(np.array([-0.5, 0.0, 319.5, 639.0, 639.5]), 640, 9,
                             FOV).tolist() == [0, 0, 4, 8, 8]
+
+
+def _corridor_every_point(dirs: np.ndarray, px: np.ndarray, py: np.ndarray,
+                          hw: float) -> np.ndarray:
+    """The corridor distances with every point tried against every ray."""
+    along = dirs[:, :1] * px + dirs[:, 1:] * py
+    lateral = np.abs(dirs[:, :1] * py - dirs[:, 1:] * px)
+    hits = (lateral < hw) & (along > 0)
+    contact = np.where(hits, along - np.sqrt(np.maximum(hw * hw - lateral**2, 0.0)), np.inf)
+    per_ray = contact.min(axis=1)
+    return np.maximum(np.minimum(np.minimum(per_ray[0:-1:2], per_ray[1::2]), per_ray[2::2]), 0)
+
+
+@pytest.mark.parametrize("m, fov_deg, hw", [(9, 90, 0.7), (1, 10, 0.3), (63, 170, 1.5),
+                                             (5, 120, 0.05)])
+def test_corridor_distances_are_those_of_every_point_tried(m: int, fov_deg: float,
+                                                            hw: float) -> None:
+    # the points left out before the work are ones no corridor meets: the points
+    # crowd the fan's edges, inside and out, near and far
+    rng = np.random.default_rng(m)
+    h = math.radians(fov_deg) / 2
+    edge = rng.choice([-h, h], 4000) + rng.normal(0, 0.3, 4000)
+    r = np.concatenate([rng.uniform(0.01, 3 * hw, 2000), rng.uniform(0.01, 30, 2000)])
+    px, py = r * np.cos(edge), r * np.sin(edge)
+    dirs = corridor_rays(m, math.radians(fov_deg))
+    for lo in range(0, 4000, 40):  # a few points at a time: each one can decide a ray
+        got = corridor_free_distance(dirs, px[lo:lo + 40], py[lo:lo + 40], hw)
+        assert np.array_equal(got, _corridor_every_point(dirs, px[lo:lo + 40],
+                                                         py[lo:lo + 40], hw))
