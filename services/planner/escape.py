@@ -119,6 +119,11 @@ class Escape:
 
     def reset(self) -> None:
         self._progress: deque[tuple[int, float]] = deque()  # (stamp, distance to the goal)
+        # the window's least distance first, then each later one less than all after it
+        # (distance, its count of appends): a min() over the window at every decision
+        # cost more than the rest of the stall test at a vehicle's 100+ decisions a second
+        self._lows: deque[tuple[float, int]] = deque()
+        self._appended = 0
         self._since_ns: int | None = None
         self._entry_m = math.inf
         self._course: float | None = None
@@ -129,18 +134,25 @@ class Escape:
                ) -> tuple[float, bool]:
         """(the desired course, escaping) for this decision."""
         self._progress.append((now_ns, dist_m))
+        while self._lows and self._lows[-1][0] >= dist_m:
+            self._lows.pop()
+        self._lows.append((dist_m, self._appended))
+        self._appended += 1
         while self._progress and now_ns - self._progress[0][0] > STALL_WINDOW_S * 1e9:
             self._progress.popleft()
+        while self._lows[0][1] < self._appended - len(self._progress):  # left the window
+            self._lows.popleft()
         if self._since_ns is not None:
             elapsed = (now_ns - self._since_ns) / 1e9
             if dist_m < self._entry_m - ESCAPE_EXIT_GAIN_M or elapsed > ESCAPE_MAX_S:
                 self._since_ns = None
                 self._progress.clear()
+                self._lows.clear()
                 return desired_rad, False
         else:
             span = (self._progress[-1][0] - self._progress[0][0]) / 1e9
             stalled = span >= 0.95 * STALL_WINDOW_S and \
-                self._progress[0][1] - min(d for _, d in self._progress) < STALL_PROGRESS_M
+                self._progress[0][1] - self._lows[0][0] < STALL_PROGRESS_M
             if not stalled or field is None:
                 return desired_rad, False
             self._since_ns = now_ns

@@ -751,3 +751,21 @@ def test_the_movers_median_is_numpys():
             assert median(x) == float(np.median(x))
     assert math.isnan(median(np.array([1.0, math.nan, 2.0])))
     assert median(np.array([math.inf, 1.0])) == math.inf
+
+
+def test_the_stall_test_reads_the_least_distance_of_its_window() -> None:
+    from services.planner.escape import STALL_WINDOW_S, Escape
+
+    # distances that fall, rise, repeat and jump, at an uneven rate, across a reset
+    rng = np.random.default_rng(3)
+    esc = Escape()
+    now = 0
+    for i in range(3000):
+        now += int(rng.integers(1, 60)) * 1_000_000
+        dist = float(np.round(rng.normal(50 - i * 0.01, 2.0), 1))
+        esc.course(now, dist, 0.0, np.zeros(2), np.ones(2), None, 0.5)
+        window = [d for t, d in esc._progress]
+        assert now - esc._progress[0][0] <= STALL_WINDOW_S * 1e9
+        assert esc._lows[0][0] == min(window)
+        if i == 1500:
+            esc.reset()
