@@ -173,7 +173,8 @@ class LidarCore:
         # incidence it may not: "no return" there is no view beyond)
         height = height_m if motion is None else motion.height_m
         over = np.full(r.size, np.inf)
-        if height is not None and np.any(np.abs(np.asarray(slope)) > SLOPE_UP):
+        # (np.count_nonzero for any(): its overhead per call is more than a turn's test)
+        if height is not None and np.count_nonzero(np.abs(slope) > SLOPE_UP):
             above = height + self.cfg.mount_height_m
             tilt = slope if np.shape(slope) == r.shape else np.broadcast_to(slope, r.shape)
             rise = np.maximum(self.cfg.obstacle_top_m - above, 0.0)
@@ -198,7 +199,7 @@ class LidarCore:
 
         # nearest return per sector (horizontally, uncapped)
         nearest = np.full(m, np.inf)
-        if use.any():
+        if np.count_nonzero(use):
             np.minimum.at(nearest, sector[use], flat[use])
         beams = np.bincount(sector[in_fov], minlength=m)[:m]
 
@@ -222,7 +223,7 @@ class LidarCore:
         # a beam that met the ground saw nothing beyond it: a tilted lidar (nose down while
         # accelerating) is blind ahead, and "no obstacle seen" must not read as "free"
         seen = ground & in_fov
-        if seen.any():
+        if np.count_nonzero(seen):
             horizontal = flat[seen]
             visible = np.full(m, np.inf)
             np.minimum.at(visible, sector[seen], horizontal)
@@ -231,10 +232,10 @@ class LidarCore:
         polar = np.full(POLAR_BINS, np.inf, np.float32)
         np.minimum.at(polar, polar_index[valid], flat[valid].astype(np.float32))
         polar_seen = np.full(POLAR_BINS, np.inf, np.float32)
-        if ground.any():
+        if np.count_nonzero(ground):
             np.minimum.at(polar_seen, polar_index[ground], flat[ground].astype(np.float32))
         climbs = np.isfinite(over)
-        if climbs.any():
+        if np.count_nonzero(climbs):
             np.minimum.at(polar_seen, polar_index[climbs], over[climbs].astype(np.float32))
         # a bin no beam fell in saw nothing: a turn de-skewed while the vehicle yaws leaves
         # a gap at the seam (at 120 deg/s, 12 deg), which would read as free to the horizon
