@@ -162,3 +162,29 @@ class Transitions:
         self.logger.warning("mode %s -> %s%s", self.mode, mode, f": {reason}" if reason else "")
         self.mode = mode
         return True
+
+
+TRIM_EVERY_S = 60.0
+
+
+class HeapTrim:
+    """Hands the C heap's free pages back to the system every ``TRIM_EVERY_S`` (glibc's
+    ``malloc_trim``; elsewhere nothing). A service's heap in use stays flat, but each burst
+    that needs more (a scan's arrays decoded on a callback thread while the last ones are
+    still held) leaves glibc a new stretch of heap it keeps when freed: the planner's RSS
+    grew in steps of about 1.5 MB over a soak, all of it free heap."""
+
+    def __init__(self) -> None:
+        self._next = time.monotonic() + TRIM_EVERY_S
+        self._trim: Callable[[int], int] | None = None
+        try:
+            import ctypes
+
+            self._trim = ctypes.CDLL("libc.so.6").malloc_trim
+        except (OSError, AttributeError):  # not glibc
+            pass
+
+    def maybe(self) -> None:
+        if self._trim is not None and time.monotonic() >= self._next:
+            self._next = time.monotonic() + TRIM_EVERY_S
+            self._trim(0)

@@ -26,7 +26,7 @@ from foam_common.bus import (
 )
 from foam_common.config import Flags, FoamConfig, flag_overrides, log_effective
 from foam_common.manifests import MANIFESTS
-from foam_common.runtime import Counters, Shutdown, Transitions, setup_logging
+from foam_common.runtime import Counters, HeapTrim, Shutdown, Transitions, setup_logging
 
 WATCHDOG_PERIOD_S = 1.0
 
@@ -104,9 +104,11 @@ class Service:
             self.bus.announce(self.status)
             self.notifier.ready()
             self.log.info("%s running (vehicle %s)", self.name, self.cfg.vehicle_id)
+            heap = HeapTrim()
             while not self.shutdown.requested:
                 self.tick()
                 self.notifier.alive()
+                heap.maybe()
         finally:
             self.notifier.notify("STOPPING=1")
             self.close()
