@@ -29,9 +29,10 @@ setpoint period p50/p99 on the wire during the flood against before it.
 **soak**: ``foam up --autopilot px4`` (router, camera, lidar, planner, bridge, the sim
 playing PX4 over MAVLink in real time) for ``--minutes``, a new forest episode started each
 time one ends. Figures: episodes and their outcomes, each service's RSS after the first
-minute and at the end, the oldest command seen on the bus per minute, the sim's command
-latency p99 in the first and the last episode, and the services' rejected / dropped /
-handler-error counters.
+minute and at the end (and the growth of its anonymous pages alone, ``RssAnon``: the
+library code paged in and the shared memory mapped are not the process's own), the
+oldest command seen on the bus per minute, the sim's command latency p99 in the first and
+the last episode, and the services' rejected / dropped / handler-error counters.
 
 **faults**: the same real-time flight (forest seed 1, PX4 and ArduPilot) with one fault
 each: the camera frozen, the lidar reading all 0 or all range_max from 3 s (sim.faults),
@@ -425,11 +426,13 @@ def soak(minutes: float) -> dict:
     bus.subscribe(SimKeys.episode_result, m.EpisodeResult, on_result)
     bus.subscribe(bus.keys.command, m.VelocityCommand, on_command)
     rss: dict[str, list[float]] = {}
+    anon: dict[str, list[float]] = {}  # the process's own pages: no library code, no shm
     try:
         while time.monotonic() - t0 < minutes * 60:
             time.sleep(10.0)
             for pid, name in children(up.pid).items():
                 rss.setdefault(name, []).append(rss_mb(pid))
+                anon.setdefault(name, []).append(rss_mb(pid, "RssAnon"))
         status = {s["service"]: s.get("counters", {}) for s in query_status(bus.session,
                                                                              bus.keys, 3.0)}
     finally:
@@ -451,6 +454,9 @@ def soak(minutes: float) -> dict:
             out[f"rss_mb_{name}_after_1min"] = values[warm - 1]
             out[f"rss_mb_{name}_end"] = values[-1]
             out[f"rss_growth_{name}"] = round(values[-1] / values[warm - 1] - 1, 3)
+            a = anon[name]
+            out[f"rss_anon_growth_{name}"] = round(a[-1] / a[warm - 1] - 1, 3) \
+                if a[warm - 1] > 0 else float("nan")
     # a command's age on arrival here: its stamp is the state's it was decided on (the
     # bridge stamps states on arrival from the autopilot), so this is state -> command
     minutes_seen = sorted(ages)
