@@ -127,10 +127,11 @@ def corridor_free_distance(dirs: np.ndarray, px: np.ndarray, py: np.ndarray,
     lateral = np.abs(dirs[:, :1] * py - dirs[:, 1:] * px)
     # a point the disc moves away from (along <= 0) never stops it, even one already
     # inside the disc: otherwise a tree within the half-width blocks every heading
-    hits = (lateral < hw) & (along > 0)
-    contact = np.full(along.shape, np.inf)  # the root only where the disc meets a point
-    lat = lateral[hits]
-    contact[hits] = along[hits] - np.sqrt(np.maximum(hw * hw - lat * lat, 0.0))
-    per_ray = contact.min(axis=1)
+    hit = np.flatnonzero((lateral < hw) & (along > 0))  # (ray, point) pairs, flattened
+    lat = lateral.ravel()[hit]
+    # the root only where the disc meets a point, each ray's least straight into its slot
+    per_ray = np.full(len(dirs), np.inf)
+    np.minimum.at(per_ray, hit // px.size,
+                  along.ravel()[hit] - np.sqrt(np.maximum(hw * hw - lat * lat, 0.0)))
     per_sector = np.minimum(np.minimum(per_ray[0:-1:2], per_ray[1::2]), per_ray[2::2])
     return np.maximum(per_sector, 0.0)
