@@ -35,9 +35,13 @@ def seen_past_m(scan: Profile, pts: np.ndarray, spread_bins: int) -> np.ndarray:
     the least over its bin and ``spread_bins`` either side (a trunk's edge)."""
     rel = pts - scan.origin_xy
     rng = np.hypot(rel[:, 0], rel[:, 1])
-    b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - scan.yaw_rad, len(scan.seen_m))
-    spread = np.arange(-spread_bins, spread_bins + 1)
-    return scan.seen_m[(b[:, None] + spread[None]) % len(scan.seen_m)].min(axis=1) - rng
+    seen, n = scan.seen_m, len(scan.seen_m)
+    b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - scan.yaw_rad, n)
+    # bin by bin (a minimum along an axis of three or five runs row by row, slowly)
+    least = seen[b]
+    for k in range(1, spread_bins + 1):
+        least = np.minimum(least, np.minimum(seen[(b + k) % n], seen[(b - k) % n]))
+    return least - rng
 
 
 def split_at(a: np.ndarray, cuts: np.ndarray) -> list[np.ndarray]:

@@ -769,3 +769,21 @@ def test_the_stall_test_reads_the_least_distance_of_its_window() -> None:
         assert esc._lows[0][0] == min(window)
         if i == 1500:
             esc.reset()
+
+
+@pytest.mark.parametrize("spread_bins", [0, 1, 2, 5])
+def test_how_far_a_scan_saw_past_a_point_is_the_least_of_its_bins(spread_bins: int) -> None:
+    from foam_common.sectors import polar_bin
+    from services.planner.profiles import Profile, seen_past_m
+
+    rng = np.random.default_rng(spread_bins)
+    seen = rng.uniform(0.0, 30.0, 360)
+    seen[rng.random(360) < 0.2] = np.inf  # bins that saw to the horizon
+    scan = Profile(0, np.zeros((0, 2)), np.array([3.0, -1.0]), 2.9, seen, "lidar")
+    pts = rng.uniform(-25.0, 25.0, (500, 2))
+    got = seen_past_m(scan, pts, spread_bins)
+    rel = pts - scan.origin_xy
+    b = polar_bin(np.arctan2(rel[:, 1], rel[:, 0]) - scan.yaw_rad, 360)
+    for i in range(len(pts)):  # the bins either side wrap round the back
+        bins = [(b[i] + k) % 360 for k in range(-spread_bins, spread_bins + 1)]
+        assert got[i] == min(seen[bins]) - np.hypot(rel[i, 0], rel[i, 1])
