@@ -170,9 +170,8 @@ TRIM_EVERY_S = 60.0
 class HeapTrim:
     """Hands the C heap's free pages back to the system every ``TRIM_EVERY_S`` (glibc's
     ``malloc_trim``; elsewhere nothing). A service's heap in use stays flat, but each burst
-    that needs more (a scan's arrays decoded on a callback thread while the last ones are
-    still held) leaves glibc a new stretch of heap it keeps when freed: the planner's RSS
-    grew in steps of about 1.5 MB over a soak, all of it free heap."""
+    of allocations that needs more leaves glibc a new stretch of heap, which it keeps once
+    freed: over a soak the planner's RSS grew in steps, all of it free heap."""
 
     def __init__(self) -> None:
         self._next = time.monotonic() + TRIM_EVERY_S

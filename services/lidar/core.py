@@ -176,11 +176,10 @@ class LidarCore:
         # (np.count_nonzero for any(): its overhead per call is more than a turn's test)
         if height is not None and np.count_nonzero(np.abs(slope) > SLOPE_UP):
             above = height + self.cfg.mount_height_m
-            tilt = slope if np.shape(slope) == r.shape else np.broadcast_to(slope, r.shape)
             rise = np.maximum(self.cfg.obstacle_top_m - above, 0.0)
             along = np.full(r.size, np.inf)  # how far along the beam it leaves the layer
-            np.divide(rise, tilt, out=along, where=tilt > SLOPE_UP)
-            np.divide(above, -tilt, out=along, where=tilt < -SLOPE_UP)
+            np.divide(rise, slope, out=along, where=slope > SLOPE_UP)  # (slope: per beam)
+            np.divide(above, -slope, out=along, where=slope < -SLOPE_UP)
             over = along * horizontal
         if motion is None:
             valid, ground = self.valid_returns(scan, roll_rad, pitch_rad, height_m)
